@@ -1,0 +1,266 @@
+//! The controller side of the loop, shared by the in-process simulation and the controller daemon.
+//!
+//! Per sample: [`Controller::compute`] turns state k into torque k (inference only, on the latency
+//! path); after torque k is sent, [`Controller::adapt`] runs the EBP update with the measurement
+//! that state k carries about torque k−1 (SPEC §6). Neither allocates, locks or does I/O; errors
+//! are small `Copy` values.
+
+use glam::DVec3;
+
+use crate::arm::{Arm, Geometry};
+use crate::msg::{InvalidState, StateSample, state_flags, torque_flags};
+use crate::rbf::{DIM, EbpError, EbpRates, RbfNetwork};
+use crate::teacher;
+
+/// Which law computes the torque.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ControllerKind {
+    Teacher,
+    Rbf,
+}
+
+/// The network input x = [q, q̇, r − r_d, C] of a state sample.
+#[inline]
+pub fn network_input(s: &StateSample) -> [f64; DIM] {
+    [
+        s.q[0],
+        s.q[1],
+        s.q[2],
+        s.qd[0],
+        s.qd[1],
+        s.qd[2],
+        s.tip[0] - s.target[0],
+        s.tip[1] - s.target[1],
+        s.tip[2] - s.target[2],
+        s.damping,
+    ]
+}
+
+/// Settings of the on-line adaptation.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AdaptConfig {
+    pub rates: EbpRates,
+    /// Reset to the trained model when the normalised prediction error exceeds this (a guard
+    /// against divergence), or on any non-finite parameter.
+    pub reset_error: f64,
+}
+
+impl Default for AdaptConfig {
+    fn default() -> Self {
+        AdaptConfig {
+            rates: EbpRates::uniform(0.05),
+            reset_error: 50.0,
+        }
+    }
+}
+
+/// Torque for one sample and what happened on the way.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Output {
+    pub tau: [f64; 3],
+    /// [`torque_flags`].
+    pub flags: u32,
+}
+
+/// What one call of [`Controller::adapt`] did.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum AdaptOutcome {
+    /// Not adapting (teacher, adapt off, or no pair yet).
+    Skipped,
+    /// One EBP step; the normalised error norm before it.
+    Stepped {
+        error: f64,
+    },
+    /// The step was refused or the network was reset to the trained model.
+    Refused(EbpError),
+    Reset,
+}
+
+/// Counters kept by the controller.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Counters {
+    pub samples: u64,
+    pub rejected: u64,
+    pub ebp_steps: u64,
+    pub ebp_refused: u64,
+    pub resets: u64,
+}
+
+enum Law {
+    Teacher {
+        model: Arm,
+    },
+    Rbf {
+        net: RbfNetwork,
+        trained: RbfNetwork,
+        cfg: AdaptConfig,
+    },
+}
+
+/// A controller: the teacher or the RBF network, frozen or adaptive.
+pub struct Controller {
+    law: Law,
+    /// (x, τ) of the previous sample, and of the one before (the EBP pair).
+    last: Option<([f64; DIM], [f64; 3])>,
+    pair: Option<([f64; DIM], [f64; 3])>,
+    last_valid_q: Option<[f64; 3]>,
+    counters: Counters,
+    last_reset: bool,
+}
+
+impl Controller {
+    /// The teacher on the nominal arm (it does not know the payload).
+    pub fn teacher() -> Self {
+        Self::teacher_on(Arm::NOMINAL)
+    }
+
+    /// The teacher on a given model of the arm (e.g. one that knows the payload).
+    pub fn teacher_on(model: Arm) -> Self {
+        Self::with_law(Law::Teacher { model })
+    }
+
+    /// The RBF network; adapts when the scenario asks for it.
+    pub fn rbf(net: RbfNetwork, cfg: AdaptConfig) -> Self {
+        let trained = net.clone();
+        Self::with_law(Law::Rbf { net, trained, cfg })
+    }
+
+    fn with_law(law: Law) -> Self {
+        Controller {
+            law,
+            last: None,
+            pair: None,
+            last_valid_q: None,
+            counters: Counters::default(),
+            last_reset: false,
+        }
+    }
+
+    pub fn kind(&self) -> ControllerKind {
+        match self.law {
+            Law::Teacher { .. } => ControllerKind::Teacher,
+            Law::Rbf { .. } => ControllerKind::Rbf,
+        }
+    }
+
+    pub fn counters(&self) -> Counters {
+        self.counters
+    }
+
+    /// The network in use (None for the teacher).
+    pub fn network(&self) -> Option<&RbfNetwork> {
+        match &self.law {
+            Law::Rbf { net, .. } => Some(net),
+            Law::Teacher { .. } => None,
+        }
+    }
+
+    /// Forgets the sample history (a new plant attached); the network keeps what it learned.
+    pub fn restart(&mut self) {
+        self.last = None;
+        self.pair = None;
+        self.last_valid_q = None;
+    }
+
+    /// Back to the trained model.
+    pub fn reset(&mut self) {
+        if let Law::Rbf { net, trained, .. } = &mut self.law {
+            net.copy_from(trained);
+            self.counters.resets += 1;
+            self.last_reset = true;
+        }
+    }
+
+    /// The torque held when a state is refused: gravity compensation of the nominal arm at the
+    /// last valid configuration (zero before any valid sample). The plant's own brake does the rest.
+    pub fn safe_torque(&self) -> [f64; 3] {
+        match self.last_valid_q {
+            Some(q) => teacher::clip(Arm::NOMINAL.gravity(&Geometry::new(&q)).to_array()),
+            None => [0.0; 3],
+        }
+    }
+
+    /// Torque k for state k (clipped to ±80 Nm).
+    pub fn compute(&mut self, s: &StateSample) -> Output {
+        self.counters.samples += 1;
+        let mut flags = if self.last_reset {
+            torque_flags::RESET
+        } else {
+            0
+        };
+        self.last_reset = false;
+        if let Err(_why) = s.validate() {
+            let _: InvalidState = _why;
+            self.counters.rejected += 1;
+            self.pair = None;
+            self.last = None;
+            return Output {
+                tau: self.safe_torque(),
+                flags: flags | torque_flags::SAFE_TORQUE,
+            };
+        }
+        self.last_valid_q = Some(s.q);
+        let x = network_input(s);
+        let tau = match &mut self.law {
+            Law::Teacher { model } => {
+                teacher::torque(model, &s.q, &s.qd, DVec3::from_array(s.target), s.damping)
+            }
+            Law::Rbf { net, trained, .. } => {
+                if s.adapt() {
+                    flags |= torque_flags::ADAPTING;
+                }
+                let t = teacher::clip(net.predict(&x));
+                if t.iter().all(|v| v.is_finite()) {
+                    t
+                } else {
+                    // Only an adapted network can get here: back to the trained one.
+                    net.copy_from(trained);
+                    self.counters.resets += 1;
+                    flags |= torque_flags::SAFE_TORQUE | torque_flags::RESET;
+                    self.safe_torque()
+                }
+            }
+        };
+        self.pair = self.last;
+        self.last = Some((x, tau));
+        Output { tau, flags }
+    }
+
+    /// The EBP update after torque k was sent, from the measurement in state k about torque k−1.
+    pub fn adapt(&mut self, s: &StateSample) -> AdaptOutcome {
+        let Law::Rbf { net, cfg, .. } = &mut self.law else {
+            return AdaptOutcome::Skipped;
+        };
+        if !s.adapt() || s.flags & (state_flags::PREV_MISSED | state_flags::SAFE_HOLD) != 0 {
+            return AdaptOutcome::Skipped;
+        }
+        let Some((mut x, tau)) = self.pair.take() else {
+            return AdaptOutcome::Skipped;
+        };
+        let e_new = teacher::reassigned_error(
+            x[9],
+            DVec3::from_array(s.tip_vel_prev),
+            DVec3::from_array(s.tip_acc),
+        );
+        x[6] = e_new.x;
+        x[7] = e_new.y;
+        x[8] = e_new.z;
+        match net.ebp_step(&x, &tau, &cfg.rates) {
+            Ok(e) => {
+                self.counters.ebp_steps += 1;
+                let err = crate::math::sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2]);
+                // A non-finite weight shows up in the next prediction (compute resets then); γ and
+                // the error are checked here without a scan over all N parameters.
+                if !(err <= cfg.reset_error) || !net.gamma.is_finite() {
+                    self.reset();
+                    return AdaptOutcome::Reset;
+                }
+                AdaptOutcome::Stepped { error: err }
+            }
+            Err(e) => {
+                self.counters.ebp_refused += 1;
+                AdaptOutcome::Refused(e)
+            }
+        }
+    }
+}

@@ -1,0 +1,230 @@
+//! The model file of SPEC §7: safetensors with f64 tensors `centers` [N,10], `weights` [N,3],
+//! `bias` [3], `gamma` [1], `input_mean` [10], `input_scale` [10], `output_mean` [3],
+//! `output_scale` [3]; metadata `format` = "reach-rbf", `format_version` and the training settings.
+//!
+//! Loading checks everything a corrupt or foreign file can get wrong and names the problem.
+
+use std::collections::HashMap;
+use std::path::Path;
+
+use safetensors::SafeTensors;
+use safetensors::tensor::{Dtype, TensorView};
+
+use crate::rbf::{DIM, OUT, RbfNetwork, RbfParams};
+
+pub const FORMAT: &str = "reach-rbf";
+pub const FORMAT_VERSION: &str = "1";
+
+/// A model file that could not be used, with what is wrong.
+#[derive(Debug, thiserror::Error)]
+pub enum ModelError {
+    #[error("cannot read model {path}: {source}")]
+    Io {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("model is not a valid safetensors file (truncated or corrupt?): {0}")]
+    Corrupt(String),
+    #[error("model tensor `{0}` is missing")]
+    Missing(&'static str),
+    #[error("model tensor `{name}` has dtype {dtype}, expected F64")]
+    Dtype { name: &'static str, dtype: String },
+    #[error("model tensor `{name}` has shape {shape:?}, expected {expected}")]
+    Shape {
+        name: &'static str,
+        shape: Vec<usize>,
+        expected: String,
+    },
+    #[error("model tensor `{name}` holds a NaN or Inf at element {index}")]
+    NotFinite { name: &'static str, index: usize },
+    #[error("model `{field}` is invalid: {problem}")]
+    Invalid {
+        field: &'static str,
+        problem: String,
+    },
+    #[error(
+        "model format version {found:?} is not supported (this build reads version {FORMAT_VERSION} of `{FORMAT}`)"
+    )]
+    Version { found: String },
+    #[error("cannot write model {path}: {source}")]
+    Write {
+        path: String,
+        source: std::io::Error,
+    },
+}
+
+/// A loaded model: the parameters and the metadata the file carried.
+#[derive(Debug, Clone)]
+pub struct Model {
+    pub params: RbfParams,
+    pub metadata: HashMap<String, String>,
+}
+
+fn tensor<'a>(st: &'a SafeTensors<'a>, name: &'static str) -> Result<TensorView<'a>, ModelError> {
+    let t = st.tensor(name).map_err(|_| ModelError::Missing(name))?;
+    if t.dtype() != Dtype::F64 {
+        return Err(ModelError::Dtype {
+            name,
+            dtype: format!("{:?}", t.dtype()),
+        });
+    }
+    Ok(t)
+}
+
+fn values(t: &TensorView<'_>, name: &'static str) -> Result<Vec<f64>, ModelError> {
+    let v: Vec<f64> = t
+        .data()
+        .chunks_exact(8)
+        .map(|b| f64::from_le_bytes(b.try_into().expect("chunks of 8")))
+        .collect();
+    if let Some(index) = v.iter().position(|x| !x.is_finite()) {
+        return Err(ModelError::NotFinite { name, index });
+    }
+    Ok(v)
+}
+
+fn fixed<const K: usize>(st: &SafeTensors<'_>, name: &'static str) -> Result<[f64; K], ModelError> {
+    let t = tensor(st, name)?;
+    if t.shape() != [K] {
+        return Err(ModelError::Shape {
+            name,
+            shape: t.shape().to_vec(),
+            expected: format!("[{K}]"),
+        });
+    }
+    let v = values(&t, name)?;
+    Ok(v.try_into().expect("shape checked"))
+}
+
+impl Model {
+    /// Parses a model from bytes.
+    pub fn from_bytes(bytes: &[u8]) -> Result<Model, ModelError> {
+        let (_, meta) =
+            SafeTensors::read_metadata(bytes).map_err(|e| ModelError::Corrupt(e.to_string()))?;
+        let metadata: HashMap<String, String> = meta.metadata().clone().unwrap_or_default();
+        match metadata.get("format_version") {
+            Some(v) if v == FORMAT_VERSION => {}
+            Some(v) => return Err(ModelError::Version { found: v.clone() }),
+            None => {
+                return Err(ModelError::Version {
+                    found: "(none: metadata has no format_version)".into(),
+                });
+            }
+        }
+        let st = SafeTensors::deserialize(bytes).map_err(|e| ModelError::Corrupt(e.to_string()))?;
+        let c = tensor(&st, "centers")?;
+        let n = match c.shape() {
+            [n, DIM] if *n > 0 => *n,
+            s => {
+                return Err(ModelError::Shape {
+                    name: "centers",
+                    shape: s.to_vec(),
+                    expected: "[N, 10] with N >= 1".into(),
+                });
+            }
+        };
+        let centers = values(&c, "centers")?;
+        let w = tensor(&st, "weights")?;
+        if w.shape() != [n, OUT] {
+            return Err(ModelError::Shape {
+                name: "weights",
+                shape: w.shape().to_vec(),
+                expected: format!("[{n}, 3] (N from centers)"),
+            });
+        }
+        let weights = values(&w, "weights")?;
+        let bias = fixed::<OUT>(&st, "bias")?;
+        let [gamma] = fixed::<1>(&st, "gamma")?;
+        if gamma <= 0.0 {
+            return Err(ModelError::Invalid {
+                field: "gamma",
+                problem: format!("{gamma} is not positive"),
+            });
+        }
+        let input_mean = fixed::<DIM>(&st, "input_mean")?;
+        let input_scale = fixed::<DIM>(&st, "input_scale")?;
+        let output_mean = fixed::<OUT>(&st, "output_mean")?;
+        let output_scale = fixed::<OUT>(&st, "output_scale")?;
+        if let Some(i) = input_scale.iter().position(|s| *s <= 0.0) {
+            return Err(ModelError::Invalid {
+                field: "input_scale",
+                problem: format!("element {i} is {} (must be > 0)", input_scale[i]),
+            });
+        }
+        if let Some(i) = output_scale.iter().position(|s| *s <= 0.0) {
+            return Err(ModelError::Invalid {
+                field: "output_scale",
+                problem: format!("element {i} is {} (must be > 0)", output_scale[i]),
+            });
+        }
+        Ok(Model {
+            params: RbfParams {
+                centers,
+                weights,
+                bias,
+                gamma,
+                input_mean,
+                input_scale,
+                output_mean,
+                output_scale,
+            },
+            metadata,
+        })
+    }
+
+    /// Reads a model file.
+    pub fn load(path: &Path) -> Result<Model, ModelError> {
+        let bytes = std::fs::read(path).map_err(|source| ModelError::Io {
+            path: path.display().to_string(),
+            source,
+        })?;
+        Model::from_bytes(&bytes)
+    }
+
+    /// The network, ready for inference.
+    pub fn network(&self) -> RbfNetwork {
+        RbfNetwork::new(&self.params)
+    }
+
+    /// Serialises to safetensors bytes. `metadata` gains `format` and `format_version`.
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let p = &self.params;
+        let n = p.weights.len() / OUT;
+        let bytes = |v: &[f64]| -> Vec<u8> { v.iter().flat_map(|x| x.to_le_bytes()).collect() };
+        let data: Vec<(&str, Vec<usize>, Vec<u8>)> = vec![
+            ("centers", vec![n, DIM], bytes(&p.centers)),
+            ("weights", vec![n, OUT], bytes(&p.weights)),
+            ("bias", vec![OUT], bytes(&p.bias)),
+            ("gamma", vec![1], bytes(&[p.gamma])),
+            ("input_mean", vec![DIM], bytes(&p.input_mean)),
+            ("input_scale", vec![DIM], bytes(&p.input_scale)),
+            ("output_mean", vec![OUT], bytes(&p.output_mean)),
+            ("output_scale", vec![OUT], bytes(&p.output_scale)),
+        ];
+        let views: Vec<(&str, TensorView<'_>)> = data
+            .iter()
+            .map(|(name, shape, b)| {
+                (
+                    *name,
+                    TensorView::new(Dtype::F64, shape.clone(), b).expect("consistent shape"),
+                )
+            })
+            .collect();
+        let mut meta = self.metadata.clone();
+        meta.insert("format".into(), FORMAT.into());
+        meta.insert("format_version".into(), FORMAT_VERSION.into());
+        safetensors::serialize(views, Some(meta)).expect("serialising in memory")
+    }
+
+    /// Writes the model atomically (temporary file, then rename): a failed write leaves any
+    /// existing file untouched.
+    pub fn save(&self, path: &Path) -> Result<(), ModelError> {
+        let tmp = path.with_extension("safetensors.tmp");
+        let err = |source| ModelError::Write {
+            path: path.display().to_string(),
+            source,
+        };
+        std::fs::write(&tmp, self.to_bytes()).map_err(err)?;
+        std::fs::rename(&tmp, path).map_err(err)
+    }
+}

@@ -1,0 +1,390 @@
+//! The plant side of the loop: the arm's physics, its sensors, and the scenario's move sequence.
+//!
+//! One [`Runner`] drives both the in-process simulation and the `reach-plant` daemon, so the two
+//! run the same arithmetic in the same order. Each sample k:
+//!
+//! 1. [`Runner::observe`] reads the state at t_k, checks the end of the current move on it (a
+//!    finished move hands over to the next at the same sample; after the last move the run ends
+//!    and `None` is returned), and returns the [`StateSample`] for the controller;
+//! 2. [`Runner::apply`] takes the torque for sample k, clips it, records the log row, samples the
+//!    accelerometer and integrates one period (RK4, torque held).
+
+use glam::DVec3;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
+
+use crate::arm::{self, Arm, Geometry, JointState};
+use crate::log::LogRow;
+use crate::msg::{PROTOCOL_VERSION, StateSample, state_flags};
+use crate::scenario::Scenario;
+use crate::teacher;
+
+/// A move without a waypoint ends once the tip is slower than this, after having moved (m/s).
+pub const STILL_SPEED: f64 = 1e-4;
+
+/// Options of the simulated plant beyond the scenario.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlantOptions {
+    /// Standard deviation of Gaussian noise on the measured tip acceleration, m/s².
+    pub acc_noise: f64,
+    /// Standard deviation of Gaussian noise on the measured tip velocity, m/s.
+    pub vel_noise: f64,
+    /// Seed of the sensor noise.
+    pub seed: u64,
+    /// RK4 steps per control period.
+    pub substeps: u32,
+}
+
+impl Default for PlantOptions {
+    fn default() -> Self {
+        PlantOptions {
+            acc_noise: 0.0,
+            vel_noise: 0.0,
+            seed: 0,
+            substeps: 1,
+        }
+    }
+}
+
+/// The simulated plant running a scenario.
+pub struct Runner {
+    scenario: Scenario,
+    opts: PlantOptions,
+    dt: f64,
+    arm: Arm,
+    state: JointState,
+    k: u64,
+    mv: usize,
+    move_start_k: u64,
+    moved: bool,
+    done: bool,
+    /// Accelerometer sample taken when the last torque was applied, and the velocity then.
+    acc_meas: [f64; 3],
+    vel_meas: [f64; 3],
+    vel_meas_prev: [f64; 3],
+    prev_missed: bool,
+    rng: ChaCha8Rng,
+    plant_id: u64,
+}
+
+/// What the runner reports about the sample just applied.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Applied {
+    pub row: LogRow,
+}
+
+impl Runner {
+    /// A runner at rest at the scenario's start (elbow-down IK). The scenario must be validated.
+    pub fn new(scenario: Scenario, opts: PlantOptions) -> Self {
+        let q = arm::inverse_kinematics(DVec3::from_array(scenario.start))
+            .expect("a validated scenario starts inside the workspace");
+        let dt = scenario.dt();
+        let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
+        let plant_id = rng.random::<u64>() | 1;
+        Runner {
+            dt,
+            arm: Arm::with_payload(scenario.moves[0].payload_kg),
+            scenario,
+            opts,
+            state: JointState { q, qd: [0.0; 3] },
+            k: 0,
+            mv: 0,
+            move_start_k: 0,
+            moved: false,
+            done: false,
+            acc_meas: [0.0; 3],
+            vel_meas: [0.0; 3],
+            vel_meas_prev: [0.0; 3],
+            prev_missed: false,
+            rng,
+            plant_id,
+        }
+    }
+
+    pub fn scenario(&self) -> &Scenario {
+        &self.scenario
+    }
+
+    pub fn state(&self) -> &JointState {
+        &self.state
+    }
+
+    pub fn sample_index(&self) -> u64 {
+        self.k
+    }
+
+    pub fn move_index(&self) -> usize {
+        self.mv
+    }
+
+    pub fn plant_id(&self) -> u64 {
+        self.plant_id
+    }
+
+    pub fn is_done(&self) -> bool {
+        self.done
+    }
+
+    pub fn dt(&self) -> f64 {
+        self.dt
+    }
+
+    /// The payload the physics carries now.
+    pub fn payload(&self) -> f64 {
+        self.arm.payload
+    }
+
+    fn noise(&mut self, sigma: f64) -> [f64; 3] {
+        if sigma == 0.0 {
+            return [0.0; 3];
+        }
+        let mut n = [0.0; 3];
+        for v in &mut n {
+            let z: f64 = StandardNormal.sample(&mut self.rng);
+            *v = sigma * z;
+        }
+        n
+    }
+
+    /// Sample k: checks the end of the move in force and returns the state for the controller,
+    /// or `None` once the last move has ended.
+    pub fn observe(&mut self) -> Option<StateSample> {
+        if self.done {
+            return None;
+        }
+        let g = Geometry::new(&self.state.q);
+        let tip = g.tip;
+        let vel = g.j * DVec3::from_array(self.state.qd);
+        let speed = vel.length();
+        loop {
+            let m = &self.scenario.moves[self.mv];
+            let elapsed = (self.k - self.move_start_k) as f64 * self.dt;
+            let dist = (tip - DVec3::from_array(m.target)).length();
+            let ended = if m.switch_within_m > 0.0 {
+                dist <= m.switch_within_m
+            } else {
+                self.moved && speed < STILL_SPEED
+            } || elapsed >= m.timeout_s;
+            if !ended {
+                break;
+            }
+            self.mv += 1;
+            if self.mv == self.scenario.moves.len() {
+                self.mv -= 1;
+                self.done = true;
+                return None;
+            }
+            self.move_start_k = self.k;
+            self.moved = false;
+        }
+        if speed >= STILL_SPEED {
+            self.moved = true;
+        }
+        self.arm.payload = self.scenario.moves[self.mv].payload_kg;
+        let vn = self.noise(self.opts.vel_noise);
+        let m = &self.scenario.moves[self.mv];
+        self.vel_meas_prev = self.vel_meas;
+        self.vel_meas = [vel.x + vn[0], vel.y + vn[1], vel.z + vn[2]];
+        let mut flags = 0;
+        if self.scenario.adapt {
+            flags |= state_flags::ADAPT;
+        }
+        if self.prev_missed {
+            flags |= state_flags::PREV_MISSED;
+        }
+        Some(StateSample {
+            seq: self.k,
+            plant_id: self.plant_id,
+            send_ns: 0,
+            t: self.k as f64 / self.scenario.rate_hz,
+            q: self.state.q,
+            qd: self.state.qd,
+            tip: tip.to_array(),
+            tip_vel: self.vel_meas,
+            tip_acc: self.acc_meas,
+            tip_vel_prev: self.vel_meas_prev,
+            target: m.target,
+            damping: m.damping,
+            move_index: self.mv as u32,
+            flags,
+            version: PROTOCOL_VERSION,
+            _pad: 0,
+        })
+    }
+
+    /// Applies the torque for sample k (clipped to ±80 Nm) and integrates to t_k+1. `missed`
+    /// marks a torque the controller did not deliver in time (the caller passes the held one).
+    pub fn apply(&mut self, tau: [f64; 3], missed: bool) -> LogRow {
+        debug_assert!(!self.done, "apply after the run ended");
+        let tau = teacher::clip(tau);
+        let m = &self.scenario.moves[self.mv];
+        let g = Geometry::new(&self.state.q);
+        let vel = g.j * DVec3::from_array(self.state.qd);
+        let row = LogRow {
+            t: self.k as f64 / self.scenario.rate_hz,
+            move_index: self.mv as u32,
+            q: self.state.q,
+            qd: self.state.qd,
+            tau,
+            tip: g.tip.to_array(),
+            tip_vel: vel.to_array(),
+            target: m.target,
+            damping: m.damping,
+            payload: self.arm.payload,
+        };
+        let acc = self.arm.tip_acceleration(&self.state, tau);
+        let an = self.noise(self.opts.acc_noise);
+        self.acc_meas = [acc.x + an[0], acc.y + an[1], acc.z + an[2]];
+        let h = self.dt / self.opts.substeps as f64;
+        for _ in 0..self.opts.substeps {
+            self.state = self.arm.rk4_step(&self.state, tau, h);
+        }
+        self.prev_missed = missed;
+        self.k += 1;
+        row
+    }
+}
+
+/// Per-move figures of merit.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct MoveMetrics {
+    pub index: u32,
+    pub start: [f64; 3],
+    pub target: [f64; 3],
+    pub damping: f64,
+    pub payload: f64,
+    /// Straight-line distance from start to target, m.
+    pub distance: f64,
+    /// |r − r_d| when the move ended, m.
+    pub final_error: f64,
+    /// Time from 10 % to 90 % of the distance, s (NaN if 90 % was never reached).
+    pub rise_s: f64,
+    /// Largest travel past the target along the start→target line, m.
+    pub overshoot: f64,
+    /// Largest distance of the tip from the straight start→target line, m.
+    pub path_deviation: f64,
+    /// Duration of the move, s.
+    pub duration_s: f64,
+    /// Largest |τ_i| applied, Nm.
+    pub max_torque: f64,
+}
+
+/// Computes [`MoveMetrics`] row by row (no need to hold the log).
+#[derive(Debug, Default)]
+pub struct MoveTracker {
+    cur: Option<Track>,
+    done: Vec<MoveMetrics>,
+}
+
+#[derive(Debug)]
+struct Track {
+    m: MoveMetrics,
+    t0: f64,
+    t10: Option<f64>,
+    t90: Option<f64>,
+    last_t: f64,
+    last_frac: f64,
+    last_tip: [f64; 3],
+}
+
+impl MoveTracker {
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    fn close(&mut self, end_tip: [f64; 3], end_t: f64) {
+        if let Some(tr) = self.cur.take() {
+            let mut m = tr.m;
+            m.final_error = (DVec3::from_array(end_tip) - DVec3::from_array(m.target)).length();
+            m.duration_s = end_t - tr.t0;
+            m.rise_s = match (tr.t10, tr.t90) {
+                (Some(a), Some(b)) => b - a,
+                _ => f64::NAN,
+            };
+            self.done.push(m);
+        }
+    }
+
+    /// Feeds the next log row.
+    pub fn push(&mut self, row: &LogRow) {
+        let new_move = self
+            .cur
+            .as_ref()
+            .is_none_or(|c| c.m.index != row.move_index);
+        if new_move {
+            self.close(row.tip, row.t);
+            let start = DVec3::from_array(row.tip);
+            let target = DVec3::from_array(row.target);
+            self.cur = Some(Track {
+                m: MoveMetrics {
+                    index: row.move_index,
+                    start: row.tip,
+                    target: row.target,
+                    damping: row.damping,
+                    payload: row.payload,
+                    distance: (target - start).length(),
+                    final_error: f64::NAN,
+                    rise_s: f64::NAN,
+                    overshoot: 0.0,
+                    path_deviation: 0.0,
+                    duration_s: 0.0,
+                    max_torque: 0.0,
+                },
+                t0: row.t,
+                t10: None,
+                t90: None,
+                last_t: row.t,
+                last_frac: 0.0,
+                last_tip: row.tip,
+            });
+        }
+        let tr = self.cur.as_mut().expect("set above");
+        let start = DVec3::from_array(tr.m.start);
+        let target = DVec3::from_array(tr.m.target);
+        let tip = DVec3::from_array(row.tip);
+        let d0 = tr.m.distance;
+        if d0 > 1e-9 {
+            let u = (target - start) / d0;
+            let s = (tip - start).dot(u);
+            tr.m.overshoot = tr.m.overshoot.max(s - d0);
+            let perp = ((tip - start) - s * u).length();
+            tr.m.path_deviation = tr.m.path_deviation.max(perp);
+            let frac = 1.0 - (tip - target).length() / d0;
+            // First crossings, interpolated linearly between samples.
+            let cross = |lvl: f64, a: f64, b: f64, ta: f64, tb: f64| -> f64 {
+                if b == a {
+                    tb
+                } else {
+                    ta + (lvl - a) / (b - a) * (tb - ta)
+                }
+            };
+            if tr.t10.is_none() && frac >= 0.1 {
+                tr.t10 = Some(cross(0.1, tr.last_frac, frac, tr.last_t, row.t));
+            }
+            if tr.t90.is_none() && frac >= 0.9 {
+                tr.t90 = Some(cross(0.9, tr.last_frac, frac, tr.last_t, row.t));
+            }
+            tr.last_frac = frac;
+        }
+        for t in row.tau {
+            tr.m.max_torque = tr.m.max_torque.max(t.abs());
+        }
+        tr.last_t = row.t;
+        tr.last_tip = row.tip;
+    }
+
+    /// Closes the last move at the last row seen and returns all moves.
+    pub fn finish(mut self) -> Vec<MoveMetrics> {
+        if let Some(tr) = &self.cur {
+            let (tip, t) = (tr.last_tip, tr.last_t);
+            self.close(tip, t);
+        }
+        self.done
+    }
+
+    /// Moves closed so far.
+    pub fn completed(&self) -> &[MoveMetrics] {
+        &self.done
+    }
+}

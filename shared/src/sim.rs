@@ -1,0 +1,40 @@
+//! The in-process closed loop: plant model and controller in one thread, no IPC.
+//!
+//! The same [`Runner`] and [`Controller`] as the daemons, called in the same order (observe,
+//! compute, apply, adapt), so a daemon run without deadline misses logs the same bits.
+
+use crate::control::Controller;
+use crate::log::LogRow;
+use crate::runner::{MoveMetrics, MoveTracker, PlantOptions, Runner};
+use crate::scenario::Scenario;
+
+/// The result of a simulation.
+#[derive(Debug, Clone)]
+pub struct SimResult {
+    pub moves: Vec<MoveMetrics>,
+    pub samples: u64,
+    pub sim_time_s: f64,
+}
+
+/// Runs `scenario` with `ctrl` to its end, handing each log row to `on_row`.
+pub fn simulate<E>(
+    scenario: &Scenario,
+    ctrl: &mut Controller,
+    opts: PlantOptions,
+    mut on_row: impl FnMut(&LogRow) -> Result<(), E>,
+) -> Result<SimResult, E> {
+    let mut runner = Runner::new(scenario.clone(), opts);
+    let mut tracker = MoveTracker::new();
+    while let Some(s) = runner.observe() {
+        let out = ctrl.compute(&s);
+        let row = runner.apply(out.tau, false);
+        ctrl.adapt(&s);
+        tracker.push(&row);
+        on_row(&row)?;
+    }
+    Ok(SimResult {
+        moves: tracker.finish(),
+        samples: runner.sample_index(),
+        sim_time_s: runner.sample_index() as f64 * runner.dt(),
+    })
+}
