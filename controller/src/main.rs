@@ -1,1 +1,75 @@
-fn main() {}
+//! reach-controller: the controller daemon, model training and the in-process simulation.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand, ValueEnum};
+
+mod run;
+mod simulate;
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "reach-controller",
+    version,
+    about = "reach controller: runs the arm's control law (teacher or learned RBF network), \
+             trains models and simulates scenarios in-process."
+)]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+/// Which control law computes the torques.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum ControllerArg {
+    /// The model-based law of SPEC §2 on the nominal arm (it does not know the payload).
+    Teacher,
+    /// The learned RBF network from `--model`; adapts on-line when the scenario says `adapt = true`.
+    Rbf,
+}
+
+#[derive(Debug, Subcommand)]
+enum Cmd {
+    /// Runs a scenario in-process (plant model + controller, no IPC), deterministic for a seed.
+    Simulate(SimulateArgs),
+    /// Runs the controller daemon against a reach-plant over iceoryx2.
+    Run(run::RunArgs),
+}
+
+/// Flags of `simulate`.
+#[derive(Debug, clap::Args)]
+pub struct SimulateArgs {
+    /// The control law.
+    #[arg(long, value_enum, default_value = "teacher")]
+    pub controller: ControllerArg,
+    /// Model file (safetensors, SPEC §7); required with `--controller rbf`.
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// Scenario file (TOML, SPEC §7).
+    #[arg(long)]
+    pub scenario: PathBuf,
+    /// Trajectory log to write (CSV, SPEC §7).
+    #[arg(long)]
+    pub log: Option<PathBuf>,
+    /// Print the per-move results as JSON on stdout instead of a table.
+    #[arg(long)]
+    pub json: bool,
+    /// Standard deviation of Gaussian noise on the measured tip acceleration, m/s².
+    #[arg(long, default_value_t = 0.0)]
+    pub sensor_noise: f64,
+    /// Seed of the sensor noise.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Give the teacher the true payload of each move (a baseline; default: nominal model).
+    #[arg(long)]
+    pub teacher_knows_payload: bool,
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match cli.cmd {
+        Cmd::Simulate(a) => simulate::main(a),
+        Cmd::Run(a) => run::run(a),
+    }
+}

@@ -136,6 +136,13 @@ impl Controller {
         }
     }
 
+    /// Tells a teacher the payload (for the baseline that knows it); no effect on the network.
+    pub fn set_teacher_payload(&mut self, kg: f64) {
+        if let Law::Teacher { model } = &mut self.law {
+            model.payload = kg;
+        }
+    }
+
     pub fn kind(&self) -> ControllerKind {
         match self.law {
             Law::Teacher { .. } => ControllerKind::Teacher,

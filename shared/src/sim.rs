@@ -38,3 +38,26 @@ pub fn simulate<E>(
         sim_time_s: runner.sample_index() as f64 * runner.dt(),
     })
 }
+
+/// The teacher with the true payload of each move (a baseline: the law on a perfect model).
+pub fn simulate_teacher_knowing_payload<E>(
+    scenario: &Scenario,
+    opts: PlantOptions,
+    mut on_row: impl FnMut(&LogRow) -> Result<(), E>,
+) -> Result<SimResult, E> {
+    let mut runner = Runner::new(scenario.clone(), opts);
+    let mut tracker = MoveTracker::new();
+    let mut ctrl = Controller::teacher();
+    while let Some(s) = runner.observe() {
+        ctrl.set_teacher_payload(runner.payload());
+        let out = ctrl.compute(&s);
+        let row = runner.apply(out.tau, false);
+        tracker.push(&row);
+        on_row(&row)?;
+    }
+    Ok(SimResult {
+        moves: tracker.finish(),
+        samples: runner.sample_index(),
+        sim_time_s: runner.sample_index() as f64 * runner.dt(),
+    })
+}
