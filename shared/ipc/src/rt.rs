@@ -61,15 +61,12 @@ fn fmt_limit(v: u64) -> String {
 /// Pins the calling thread to `cpu`.
 pub fn pin(cpu: usize) -> Result<(), String> {
     let ids = core_affinity::get_core_ids().ok_or("cannot list the CPUs")?;
-    let id = ids
-        .iter()
-        .find(|c| c.id == cpu)
-        .ok_or_else(|| {
-            format!(
-                "CPU {cpu} is not available to this process (allowed: {:?})",
-                ids.iter().map(|c| c.id).collect::<Vec<_>>()
-            )
-        })?;
+    let id = ids.iter().find(|c| c.id == cpu).ok_or_else(|| {
+        format!(
+            "CPU {cpu} is not available to this process (allowed: {:?})",
+            ids.iter().map(|c| c.id).collect::<Vec<_>>()
+        )
+    })?;
     if core_affinity::set_for_current(*id) {
         Ok(())
     } else {
@@ -120,13 +117,7 @@ pub fn mlock_all() -> Result<(), String> {
     } else {
         let e = std::io::Error::last_os_error();
         let lim = rlimit(libc::RLIMIT_MEMLOCK)
-            .map(|(c, m)| {
-                format!(
-                    "RLIMIT_MEMLOCK soft {} hard {}",
-                    fmt_limit(c),
-                    fmt_limit(m)
-                )
-            })
+            .map(|(c, m)| format!("RLIMIT_MEMLOCK soft {} hard {}", fmt_limit(c), fmt_limit(m)))
             .unwrap_or_default();
         Err(format!(
             "mlockall(MCL_CURRENT|MCL_FUTURE) refused: {e} ({lim}; needs CAP_IPC_LOCK or \

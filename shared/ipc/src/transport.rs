@@ -55,7 +55,9 @@ pub enum SetupError {
 impl fmt::Display for SetupError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
-            SetupError::Prefix(m) | SetupError::Config(m) | SetupError::Iceoryx(m) => f.write_str(m),
+            SetupError::Prefix(m) | SetupError::Config(m) | SetupError::Iceoryx(m) => {
+                f.write_str(m)
+            }
             SetupError::Busy(m) => f.write_str(m),
         }
     }
@@ -276,7 +278,11 @@ impl Services {
     }
 }
 
-fn busy_or(what: &str, role: &str, name: &ServiceName) -> impl FnOnce(PublisherCreateError) -> SetupError {
+fn busy_or(
+    what: &str,
+    role: &str,
+    name: &ServiceName,
+) -> impl FnOnce(PublisherCreateError) -> SetupError {
     let (what, role, name) = (what.to_string(), role.to_string(), name.to_string());
     move |e| match e {
         PublisherCreateError::ExceedsMaxSupportedPublishers => SetupError::Busy(format!(
@@ -479,4 +485,40 @@ pub fn wait_event(l: &Listener<Svc>, timeout_ns: u64) -> Result<bool, HotError> 
         l.timed_wait(|_| {}, core::time::Duration::from_nanos(timeout_ns))
     };
     n.map(|n| n > 0).map_err(|_| HotError::Wait)
+}
+
+/// Removes the domain's persistent management segment (`iox2_P_*_node.*.global_mgmt` in
+/// /dev/shm: iceoryx2 keeps a node counter there and never deletes it) once no node of this
+/// instance exists any more. Call after every port, service and node was dropped; it is what
+/// leaves /dev/shm clean after a clean stop. Returns true if the segment was removed.
+///
+/// If another process of the same instance starts in the instant between the check and the
+/// removal, it keeps its mapping and a later node recreates the segment; node ids stay unique
+/// (they combine pid, creation time and that counter).
+pub fn release_domain(cfg: &Config) -> bool {
+    let mut nodes = 0u64;
+    if Node::<Svc>::list(cfg, |_| {
+        nodes += 1;
+        CallbackProgression::Continue
+    })
+    .is_err()
+    {
+        return false;
+    }
+    if nodes > 0 {
+        tracing::info!(
+            "iceoryx2 instance {} still has {nodes} node(s): its management segment stays",
+            cfg.global.prefix
+        );
+        return false;
+    }
+    // SAFETY: no node of this iceoryx2 domain (prefix) exists any more (just listed), which is
+    // the precondition of removing its global management segment; see the race note above.
+    match unsafe { iceoryx2::testing::remove_global_mgmt_segment::<Svc>(cfg) } {
+        Ok(removed) => removed,
+        Err(e) => {
+            tracing::warn!("cannot remove the iceoryx2 management segment: {e:?}");
+            false
+        }
+    }
 }
