@@ -2,6 +2,7 @@
 //!
 //! - [`transport`]: iceoryx2 configuration, node (with dead-node cleanup), the services and the
 //!   ports of each side, and allocation-free publish/receive/wait helpers;
+//! - [`service`]: the iceoryx2 service type (`ipc` with allocation-free sample loans);
 //! - [`wait`]: the wait strategies (`event`, `spin`, `hybrid`);
 //! - [`controller_loop`]: the controller's per-sample path (shared by the daemon and the
 //!   counting-allocator test);
@@ -16,6 +17,7 @@ pub mod clock;
 pub mod controller_loop;
 pub mod hist;
 pub mod rt;
+pub mod service;
 pub mod signal;
 pub mod transport;
 pub mod wait;

@@ -26,8 +26,9 @@ use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::{event, publish_subscribe};
 use reach_shared::msg::{StateSample, Status, TorqueSample};
 
-/// The iceoryx2 service flavour: inter-process, shared memory.
-pub type Svc = ipc::Service;
+/// The iceoryx2 service flavour: inter-process, shared memory, allocation-free loans
+/// ([`crate::service::RtService`]).
+pub type Svc = crate::service::RtService;
 
 pub type StatePub = Publisher<Svc, StateSample, ()>;
 pub type StateSub = Subscriber<Svc, StateSample, ()>;
