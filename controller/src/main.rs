@@ -7,6 +7,7 @@ use clap::{Parser, Subcommand, ValueEnum};
 
 mod run;
 mod simulate;
+mod train;
 
 #[derive(Debug, Parser)]
 #[command(
@@ -35,6 +36,14 @@ enum Cmd {
     Simulate(SimulateArgs),
     /// Runs the controller daemon against a reach-plant over iceoryx2.
     Run(run::RunArgs),
+    /// Generates teacher training data (SPEC §3) on all cores.
+    Generate(train::GenerateArgs),
+    /// Fits an ε-SVR per output and writes the merged RBF network (SPEC §7 model file).
+    Fit(train::FitArgs),
+    /// Generate + fit (+ DAgger rounds) with a recipe, then validate.
+    Train(train::TrainArgs),
+    /// Runs the frozen network and the teacher on seeded random moves from rest and compares.
+    Validate(train::ValidateArgs),
 }
 
 /// Flags of `simulate`.
@@ -71,5 +80,9 @@ fn main() -> ExitCode {
     match cli.cmd {
         Cmd::Simulate(a) => simulate::main(a),
         Cmd::Run(a) => run::run(a),
+        Cmd::Generate(a) => train::generate_main(a),
+        Cmd::Fit(a) => train::fit_main(a),
+        Cmd::Train(a) => train::train_main(a),
+        Cmd::Validate(a) => train::validate_main(a),
     }
 }

@@ -106,12 +106,12 @@ pub fn main(a: SimulateArgs) -> ExitCode {
             Some(w) => w.write(row),
             None => Ok(()),
         }),
-        None => sim::simulate_teacher_knowing_payload(&scenario, opts, |row| {
-            match writer.as_mut() {
+        None => {
+            sim::simulate_teacher_knowing_payload(&scenario, opts, |row| match writer.as_mut() {
                 Some(w) => w.write(row),
                 None => Ok(()),
-            }
-        }),
+            })
+        }
     };
     let wall = started.elapsed().as_secs_f64();
     if let Some(w) = writer.as_mut()

@@ -189,11 +189,18 @@ impl Model {
     /// Serialises to safetensors bytes. `metadata` gains `format` and `format_version`.
     pub fn to_bytes(&self) -> Vec<u8> {
         let p = &self.params;
-        let n = p.weights.len() / OUT;
         let bytes = |v: &[f64]| -> Vec<u8> { v.iter().flat_map(|x| x.to_le_bytes()).collect() };
         let data: Vec<(&str, Vec<usize>, Vec<u8>)> = vec![
-            ("centers", vec![n, DIM], bytes(&p.centers)),
-            ("weights", vec![n, OUT], bytes(&p.weights)),
+            (
+                "centers",
+                vec![p.centers.len() / DIM, DIM],
+                bytes(&p.centers),
+            ),
+            (
+                "weights",
+                vec![p.weights.len() / OUT, OUT],
+                bytes(&p.weights),
+            ),
             ("bias", vec![OUT], bytes(&p.bias)),
             ("gamma", vec![1], bytes(&[p.gamma])),
             ("input_mean", vec![DIM], bytes(&p.input_mean)),

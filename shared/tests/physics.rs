@@ -88,9 +88,8 @@ fn hdot_minus_2c_is_skew_and_h0_matches_christoffel() {
             for i in 0..3 {
                 for j in 0..3 {
                     for k in 0..3 {
-                        c[i][j] += 0.5
-                            * (at(&d[k], i, j) + at(&d[j], i, k) - at(&d[i], j, k))
-                            * s.qd[k];
+                        c[i][j] +=
+                            0.5 * (at(&d[k], i, j) + at(&d[j], i, k) - at(&d[i], j, k)) * s.qd[k];
                         hdot[i][j] += at(&d[k], i, j) * s.qd[k];
                     }
                 }

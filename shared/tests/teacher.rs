@@ -44,29 +44,34 @@ fn check(damping: f64, ideal_rise: f64) {
         .enumerate()
     {
         let mut c = Controller::teacher();
-        let r = sim::simulate(sc, &mut c, PlantOptions::default(), |_| {
-            Ok::<(), ()>(())
-        })
-        .unwrap();
+        let r = sim::simulate(sc, &mut c, PlantOptions::default(), |_| Ok::<(), ()>(())).unwrap();
         let m = &r.moves[0];
         if m.max_torque >= 80.0 {
             continue;
         }
         checked += 1;
-        assert!(
-            m.duration_s < 15.0,
-            "move {i} did not end still: {m:?}"
-        );
+        assert!(m.duration_s < 15.0, "move {i} did not end still: {m:?}");
         assert!(
             (m.rise_s - ideal_rise).abs() <= 0.01 * ideal_rise,
             "move {i}: rise {} s vs {ideal_rise} s ({m:?})",
             m.rise_s
         );
         assert!(m.overshoot < 1e-6, "move {i}: overshoot {} m", m.overshoot);
-        assert!(m.path_deviation < 1e-3, "move {i}: path {} m", m.path_deviation);
-        assert!(m.final_error < 0.2e-3, "move {i}: final error {} m", m.final_error);
+        assert!(
+            m.path_deviation < 1e-3,
+            "move {i}: path {} m",
+            m.path_deviation
+        );
+        assert!(
+            m.final_error < 0.2e-3,
+            "move {i}: final error {} m",
+            m.final_error
+        );
     }
-    assert!(checked >= 25, "only {checked} of 40 moves stayed inside the torque limit");
+    assert!(
+        checked >= 25,
+        "only {checked} of 40 moves stayed inside the torque limit"
+    );
 }
 
 /// Which moves hit the torque limit: print them (run with --nocapture) and check that every
@@ -76,8 +81,8 @@ fn saturated_moves_are_the_long_ones() {
     for damping in [450.0, 850.0] {
         for sc in random_moves(1000 + damping as u64, 60, damping) {
             let mut c = Controller::teacher();
-            let r = sim::simulate(&sc, &mut c, PlantOptions::default(), |_| Ok::<(), ()>(()))
-                .unwrap();
+            let r =
+                sim::simulate(&sc, &mut c, PlantOptions::default(), |_| Ok::<(), ()>(())).unwrap();
             let m = &r.moves[0];
             if m.max_torque >= 80.0 {
                 println!(

@@ -1,0 +1,161 @@
+//! Fitting: z-score normalisation, one ε-SVR with Gaussian kernel per output (reach-svr), merged
+//! into one RBF network with shared centers (SPEC §3, §7).
+
+use std::collections::HashMap;
+
+use rand::SeedableRng;
+use rand::seq::index;
+use rand_chacha::ChaCha8Rng;
+use reach_shared::model::Model;
+use reach_shared::rbf::{DIM, OUT, RbfNetwork, RbfParams};
+use reach_svr::SvrParams;
+
+use super::data::Dataset;
+
+/// Settings of one fit.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FitConfig {
+    pub train_size: usize,
+    pub gamma: f64,
+    pub epsilon: f64,
+    pub c: f64,
+    pub seed: u64,
+    pub tol: f64,
+    pub cache_mb: usize,
+}
+
+impl Default for FitConfig {
+    fn default() -> Self {
+        FitConfig {
+            train_size: 10_000,
+            gamma: 0.1,
+            epsilon: 0.01,
+            c: 100.0,
+            seed: 1,
+            tol: 1e-3,
+            cache_mb: 2048,
+        }
+    }
+}
+
+/// Mean and standard deviation per column (a zero deviation becomes 1).
+pub fn zscore(v: &[f64], cols: usize) -> (Vec<f64>, Vec<f64>) {
+    let n = v.len() / cols;
+    let mut mean = vec![0.0; cols];
+    let mut var = vec![0.0; cols];
+    for r in v.chunks_exact(cols) {
+        for (m, x) in mean.iter_mut().zip(r) {
+            *m += x;
+        }
+    }
+    mean.iter_mut().for_each(|m| *m /= n as f64);
+    for r in v.chunks_exact(cols) {
+        for ((s, x), m) in var.iter_mut().zip(r).zip(&mean) {
+            *s += (x - m) * (x - m);
+        }
+    }
+    let scale = var
+        .iter()
+        .map(|s| {
+            let sd = (s / n as f64).sqrt();
+            if sd > 1e-12 { sd } else { 1.0 }
+        })
+        .collect();
+    (mean, scale)
+}
+
+/// A random subset of `k` distinct row indices (sorted), seeded.
+pub fn pick(n: usize, k: usize, seed: u64) -> Vec<usize> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut v = index::sample(&mut rng, n, k.min(n)).into_vec();
+    v.sort_unstable();
+    v
+}
+
+/// The outcome of a fit.
+pub struct Fitted {
+    pub model: Model,
+    pub seconds: f64,
+    pub dual_objectives: [f64; 3],
+    #[allow(dead_code)]
+    pub iterations: [usize; 3],
+}
+
+/// Fits a network on `train` (all of its rows).
+pub fn fit(train: &Dataset, cfg: &FitConfig, meta: HashMap<String, String>) -> Fitted {
+    let n = train.len();
+    let (im, is) = zscore(&train.x, DIM);
+    let (om, os) = zscore(&train.y, OUT);
+    let mut xn = vec![0.0; n * DIM];
+    for (i, r) in train.x.chunks_exact(DIM).enumerate() {
+        for d in 0..DIM {
+            xn[i * DIM + d] = (r[d] - im[d]) / is[d];
+        }
+    }
+    let mut yn: [Vec<f64>; OUT] = [vec![0.0; n], vec![0.0; n], vec![0.0; n]];
+    for (i, r) in train.y.chunks_exact(OUT).enumerate() {
+        for o in 0..OUT {
+            yn[o][i] = (r[o] - om[o]) / os[o];
+        }
+    }
+    let p = SvrParams {
+        gamma: cfg.gamma,
+        c: cfg.c,
+        epsilon: cfg.epsilon,
+        tol: cfg.tol,
+        cache_mb: cfg.cache_mb,
+        ..SvrParams::default()
+    };
+    let t = std::time::Instant::now();
+    let f = reach_svr::fit_three(&xn, DIM, [&yn[0], &yn[1], &yn[2]], &p);
+    let seconds = t.elapsed().as_secs_f64();
+    let centers = f.centers(&xn, DIM);
+    let mut metadata = meta;
+    for (k, v) in [
+        ("train_size", n.to_string()),
+        ("gamma", cfg.gamma.to_string()),
+        ("epsilon", cfg.epsilon.to_string()),
+        ("c_svr", cfg.c.to_string()),
+        ("tol", cfg.tol.to_string()),
+        ("seed", cfg.seed.to_string()),
+        ("centers", f.support.len().to_string()),
+        (
+            "solver",
+            "reach-svr SMO (WSS2, shrinking, shared f32 kernel cache)".into(),
+        ),
+    ] {
+        metadata.insert(k.into(), v);
+    }
+    let model = Model {
+        params: RbfParams {
+            centers,
+            weights: f.weights.clone(),
+            bias: f.bias,
+            gamma: cfg.gamma,
+            input_mean: im.try_into().unwrap(),
+            input_scale: is.try_into().unwrap(),
+            output_mean: om.try_into().unwrap(),
+            output_scale: os.try_into().unwrap(),
+        },
+        metadata,
+    };
+    Fitted {
+        model,
+        seconds,
+        dual_objectives: [0, 1, 2].map(|o| f.per_output[o].dual_objective),
+        iterations: [0, 1, 2].map(|o| f.per_output[o].iterations),
+    }
+}
+
+/// Root-mean-square torque error per joint (Nm) of `net` on `data`.
+pub fn rmse(net: &mut RbfNetwork, data: &Dataset) -> [f64; OUT] {
+    let mut se = [0.0; OUT];
+    for i in 0..data.len() {
+        let (x, y) = data.row(i);
+        let p = net.predict(&x);
+        for o in 0..OUT {
+            se[o] += (p[o] - y[o]).powi(2);
+        }
+    }
+    se.map(|s| (s / data.len().max(1) as f64).sqrt())
+}

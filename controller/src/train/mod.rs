@@ -1,0 +1,462 @@
+//! Training: data generation, the ε-SVR fit, closed-loop validation and DAgger rounds.
+
+pub mod data;
+pub mod fit;
+pub mod validate;
+
+use std::collections::HashMap;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::ValueEnum;
+use reach_shared::model::Model;
+
+use data::{Dataset, GenConfig};
+use fit::FitConfig;
+
+/// `generate`: teacher data on the nominal arm.
+#[derive(Debug, clap::Args)]
+pub struct GenerateArgs {
+    /// Number of (x, τ) samples.
+    #[arg(long, default_value_t = 1_000_000)]
+    pub samples: usize,
+    /// Seed; the output is the same for a seed whatever the thread count.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Output file: `.csv` (columns q1..q3,qd1..qd3,e1..e3,damping,tau1..tau3) or `.bin` (binary).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Record one control sample in this many (1 = every sample, the paper's procedure).
+    #[arg(long, default_value_t = 1)]
+    pub stride: usize,
+    /// Probability that a move starts at rest at a fresh random point.
+    #[arg(long, default_value_t = 0.0)]
+    pub fresh_start: f64,
+    /// Hide the progress bar.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+/// `fit`: an ε-SVR per output, merged into one RBF network.
+#[derive(Debug, clap::Args)]
+pub struct FitArgs {
+    /// Data file from `generate` (`.csv` or `.bin`).
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Number of samples drawn at random (seeded) from the data for training.
+    #[arg(long, default_value_t = 10_000)]
+    pub train_size: usize,
+    /// Kernel width γ on z-scored inputs.
+    #[arg(long, default_value_t = 0.1)]
+    pub gamma: f64,
+    /// ε of the insensitive tube, on z-scored outputs.
+    #[arg(long, default_value_t = 0.01)]
+    pub epsilon: f64,
+    /// Box constraint C of the SVR.
+    #[arg(long, default_value_t = 100.0)]
+    pub c: f64,
+    /// Seed of the random pick.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Output model (safetensors, SPEC §7).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Samples held out (not trained on) for the RMSE figure.
+    #[arg(long, default_value_t = 20_000)]
+    pub holdout: usize,
+}
+
+/// Shipped training recipes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Recipe {
+    /// The shipped default (see docs/learning.md).
+    Default,
+    /// The paper: about 1M samples recorded at every control sample, 10k random picks, γ = 0.1.
+    Paper,
+}
+
+/// `train`: generate + fit (+ DAgger) with a recipe.
+#[derive(Debug, clap::Args)]
+pub struct TrainArgs {
+    #[arg(long, value_enum, default_value = "default")]
+    pub recipe: Recipe,
+    /// Output model.
+    #[arg(long, default_value = "models/default.safetensors")]
+    pub out: PathBuf,
+    /// Seed of everything (data, picks, DAgger moves).
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Validate on this many seeded random moves from rest after training (0: skip).
+    #[arg(long, default_value_t = 24)]
+    pub validate: usize,
+    /// Hide the progress bar.
+    #[arg(long)]
+    pub quiet: bool,
+    /// Overrides of the recipe, for studies (see docs/learning.md).
+    #[command(flatten)]
+    pub over: Overrides,
+}
+
+/// Recipe overrides.
+#[derive(Debug, Default, clap::Args)]
+pub struct Overrides {
+    /// Samples generated.
+    #[arg(long)]
+    pub samples: Option<usize>,
+    /// Record one control sample in this many.
+    #[arg(long)]
+    pub stride: Option<usize>,
+    /// Probability of a fresh rest start per move.
+    #[arg(long)]
+    pub fresh_start: Option<f64>,
+    /// Torque disturbance σ (Nm) during generation (labels stay clean).
+    #[arg(long)]
+    pub perturb: Option<f64>,
+    /// Samples fitted.
+    #[arg(long)]
+    pub train_size: Option<usize>,
+    #[arg(long)]
+    pub gamma: Option<f64>,
+    #[arg(long)]
+    pub epsilon: Option<f64>,
+    #[arg(long)]
+    pub c: Option<f64>,
+    /// DAgger rounds, moves per round, and recording stride.
+    #[arg(long)]
+    pub dagger_rounds: Option<usize>,
+    #[arg(long)]
+    pub dagger_moves: Option<usize>,
+    #[arg(long)]
+    pub dagger_stride: Option<usize>,
+}
+
+impl Overrides {
+    pub fn apply(&self, rc: &mut RecipeConfig) {
+        let g = &mut rc.generation;
+        g.samples = self.samples.unwrap_or(g.samples);
+        g.stride = self.stride.unwrap_or(g.stride);
+        g.fresh_start = self.fresh_start.unwrap_or(g.fresh_start);
+        g.perturb = self.perturb.unwrap_or(g.perturb);
+        let f = &mut rc.fit;
+        f.train_size = self.train_size.unwrap_or(f.train_size);
+        f.gamma = self.gamma.unwrap_or(f.gamma);
+        f.epsilon = self.epsilon.unwrap_or(f.epsilon);
+        f.c = self.c.unwrap_or(f.c);
+        rc.dagger_rounds = self.dagger_rounds.unwrap_or(rc.dagger_rounds);
+        rc.dagger_moves = self.dagger_moves.unwrap_or(rc.dagger_moves);
+        rc.dagger_stride = self.dagger_stride.unwrap_or(rc.dagger_stride);
+    }
+}
+
+/// `validate`: the frozen network against the teacher on seeded random moves from rest.
+#[derive(Debug, clap::Args)]
+pub struct ValidateArgs {
+    #[arg(long)]
+    pub model: PathBuf,
+    /// Number of moves.
+    #[arg(long, default_value_t = 24)]
+    pub moves: usize,
+    /// Seed of the moves (the documented validation set is seed 2024).
+    #[arg(long, default_value_t = 2024)]
+    pub seed: u64,
+    /// Payload carried (kg) during the moves; the network is not told.
+    #[arg(long, default_value_t = 0.0)]
+    pub payload: f64,
+    /// Print JSON instead of a table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// A recipe's settings.
+#[derive(Debug, Clone)]
+pub struct RecipeConfig {
+    pub generation: GenConfig,
+    pub fit: FitConfig,
+    /// DAgger rounds: moves per round and recording stride.
+    pub dagger_rounds: usize,
+    pub dagger_moves: usize,
+    pub dagger_stride: usize,
+}
+
+pub fn recipe(r: Recipe, seed: u64) -> RecipeConfig {
+    match r {
+        Recipe::Paper => RecipeConfig {
+            generation: GenConfig {
+                samples: 1_000_000,
+                seed,
+                stride: 1,
+                ..GenConfig::default()
+            },
+            fit: FitConfig {
+                train_size: 10_000,
+                gamma: 0.1,
+                seed,
+                ..FitConfig::default()
+            },
+            dagger_rounds: 0,
+            dagger_moves: 0,
+            dagger_stride: 1,
+        },
+        Recipe::Default => RecipeConfig {
+            generation: GenConfig {
+                samples: 1_000_000,
+                seed,
+                stride: 25,
+                ..GenConfig::default()
+            },
+            fit: FitConfig {
+                train_size: 20_000,
+                gamma: 0.1,
+                epsilon: 0.01,
+                c: 100.0,
+                seed,
+                ..FitConfig::default()
+            },
+            dagger_rounds: 2,
+            dagger_moves: 400,
+            dagger_stride: 20,
+        },
+    }
+}
+
+fn fail(msg: impl std::fmt::Display) -> ExitCode {
+    eprintln!("error: {msg}");
+    ExitCode::from(2)
+}
+
+pub fn generate_main(a: GenerateArgs) -> ExitCode {
+    if a.stride == 0 || a.samples == 0 {
+        return fail("--samples and --stride must be at least 1");
+    }
+    if !(0.0..=1.0).contains(&a.fresh_start) {
+        return fail("--fresh-start must be in [0, 1]");
+    }
+    let cfg = GenConfig {
+        samples: a.samples,
+        seed: a.seed,
+        stride: a.stride,
+        fresh_start: a.fresh_start,
+        progress: !a.quiet,
+        ..GenConfig::default()
+    };
+    let t = std::time::Instant::now();
+    let d = data::generate(&cfg);
+    let gen_s = t.elapsed().as_secs_f64();
+    let t = std::time::Instant::now();
+    if let Err(e) = d.save(&a.out) {
+        return fail(format!("cannot write {}: {e}", a.out.display()));
+    }
+    eprintln!(
+        "{} samples in {gen_s:.2} s, written to {} in {:.2} s",
+        d.len(),
+        a.out.display(),
+        t.elapsed().as_secs_f64()
+    );
+    ExitCode::SUCCESS
+}
+
+fn fit_and_report(
+    all: &Dataset,
+    train_idx: &[usize],
+    holdout: &Dataset,
+    cfg: &FitConfig,
+    meta: HashMap<String, String>,
+) -> fit::Fitted {
+    let train = all.select(train_idx);
+    let f = fit::fit(&train, cfg, meta);
+    let mut net = f.model.network();
+    let r = fit::rmse(&mut net, holdout);
+    eprintln!(
+        "fit: {} samples -> {} centers in {:.1} s (dual objectives {:.4?}); held-out RMSE {:.4?} Nm",
+        train.len(),
+        net.len(),
+        f.seconds,
+        f.dual_objectives,
+        r
+    );
+    f
+}
+
+fn holdout_idx(n: usize, exclude: &[usize], k: usize, seed: u64) -> Vec<usize> {
+    let mut taken = vec![false; n];
+    for &i in exclude {
+        taken[i] = true;
+    }
+    let cand: Vec<usize> = (0..n).filter(|i| !taken[*i]).collect();
+    fit::pick(cand.len(), k, seed ^ 0x5eed)
+        .into_iter()
+        .map(|j| cand[j])
+        .collect()
+}
+
+pub fn fit_main(a: FitArgs) -> ExitCode {
+    let d = match Dataset::load(&a.data) {
+        Ok(d) => d,
+        Err(e) => return fail(e),
+    };
+    if !(a.gamma > 0.0 && a.c > 0.0 && a.epsilon >= 0.0) {
+        return fail("--gamma and --c must be > 0, --epsilon >= 0");
+    }
+    let cfg = FitConfig {
+        train_size: a.train_size,
+        gamma: a.gamma,
+        epsilon: a.epsilon,
+        c: a.c,
+        seed: a.seed,
+        ..FitConfig::default()
+    };
+    let idx = fit::pick(d.len(), a.train_size, a.seed);
+    let hold = d.select(&holdout_idx(d.len(), &idx, a.holdout, a.seed));
+    let mut meta = HashMap::new();
+    meta.insert("data".into(), a.data.display().to_string());
+    let f = fit_and_report(&d, &idx, &hold, &cfg, meta);
+    if let Err(e) = f.model.save(&a.out) {
+        return fail(e);
+    }
+    eprintln!("model written to {}", a.out.display());
+    ExitCode::SUCCESS
+}
+
+/// Runs a whole recipe; returns the model.
+pub fn run_recipe(rc: &RecipeConfig, progress: bool) -> Model {
+    let mut generation = rc.generation;
+    generation.progress = progress;
+    let t = std::time::Instant::now();
+    let d = data::generate(&generation);
+    eprintln!(
+        "generate: {} samples (stride {}) in {:.1} s",
+        d.len(),
+        generation.stride,
+        t.elapsed().as_secs_f64()
+    );
+    let idx = fit::pick(d.len(), rc.fit.train_size, rc.fit.seed);
+    let hold = d.select(&holdout_idx(d.len(), &idx, 20_000, rc.fit.seed));
+    let mut meta = HashMap::new();
+    meta.insert("recipe_samples".into(), generation.samples.to_string());
+    meta.insert("recipe_stride".into(), generation.stride.to_string());
+    meta.insert("dagger_rounds".into(), rc.dagger_rounds.to_string());
+    meta.insert("dagger_moves".into(), rc.dagger_moves.to_string());
+    meta.insert("recipe_perturb".into(), generation.perturb.to_string());
+    meta.insert(
+        "recipe_fresh_start".into(),
+        generation.fresh_start.to_string(),
+    );
+    let mut f = fit_and_report(&d, &idx, &hold, &rc.fit, meta.clone());
+    let mut train = d.select(&idx);
+    for round in 0..rc.dagger_rounds {
+        let net = f.model.network();
+        let extra = validate::dagger_round(
+            &net,
+            rc.fit.seed.wrapping_add(1000 + round as u64),
+            rc.dagger_moves,
+            rc.dagger_stride,
+        );
+        // Keep the train set at its size: half old picks, half the states the network visited.
+        let keep = rc.fit.train_size / 2;
+        let old = train.select(&fit::pick(train.len(), keep, rc.fit.seed + round as u64));
+        let new = extra.select(&fit::pick(
+            extra.len(),
+            rc.fit.train_size - keep,
+            rc.fit.seed + 77 + round as u64,
+        ));
+        eprintln!(
+            "dagger round {}: {} visited states labelled, training on {} old + {} new",
+            round + 1,
+            extra.len(),
+            old.len(),
+            new.len()
+        );
+        train = old;
+        train.extend(&new);
+        let all_idx: Vec<usize> = (0..train.len()).collect();
+        f = fit_and_report(&train, &all_idx, &hold, &rc.fit, meta.clone());
+    }
+    f.model
+}
+
+fn print_validation(rows: &[validate::Compared], s: &validate::Summary) {
+    println!(
+        "{:>3} {:>5} {:>8} | {:>9} {:>9} {:>7} {:>9} {:>8} | {:>8} {:>8}",
+        "#",
+        "C",
+        "dist mm",
+        "final mm",
+        "rise s",
+        "rise %",
+        "overs mm",
+        "path mm",
+        "T rise",
+        "T path"
+    );
+    for (i, r) in rows.iter().enumerate() {
+        println!(
+            "{:>3} {:>5.0} {:>8.1} | {:>9.3} {:>9.3} {:>+7.2} {:>9.3} {:>8.2} | {:>8.3} {:>8.2}",
+            i,
+            r.net.damping,
+            r.net.distance * 1e3,
+            r.net.final_error * 1e3,
+            r.net.rise_s,
+            r.rise_rel * 100.0,
+            r.net.overshoot * 1e3,
+            r.net.path_deviation * 1e3,
+            r.teacher.rise_s,
+            r.teacher.path_deviation * 1e3
+        );
+    }
+    println!(
+        "{} moves: {} below 2.5 mm; final median {:.3} mm, worst {:.3} mm; worst |rise - teacher| {:.2} %; \
+         worst overshoot {:.3} mm; worst path {:.2} mm (teacher {:.2} mm)",
+        s.moves,
+        s.reached_2_5mm,
+        s.median_final_mm,
+        s.worst_final_mm,
+        s.worst_rise_rel * 100.0,
+        s.worst_overshoot_mm,
+        s.worst_path_mm,
+        s.teacher_worst_path_mm
+    );
+}
+
+pub fn train_main(a: TrainArgs) -> ExitCode {
+    let mut rc = recipe(a.recipe, a.seed);
+    a.over.apply(&mut rc);
+    eprintln!("recipe: {rc:?}");
+    let model = run_recipe(&rc, !a.quiet);
+    let mut model = model;
+    model
+        .metadata
+        .insert("recipe".into(), format!("{:?}", a.recipe).to_lowercase());
+    if let Err(e) = model.save(&a.out) {
+        return fail(e);
+    }
+    eprintln!(
+        "model written to {} ({} centers)",
+        a.out.display(),
+        model.params.weights.len() / 3
+    );
+    if a.validate > 0 {
+        let moves = validate::random_moves(2024, a.validate, 0.0, 15.0);
+        let (rows, s) = validate::compare(&model.network(), &moves);
+        print_validation(&rows, &s);
+    }
+    ExitCode::SUCCESS
+}
+
+pub fn validate_main(a: ValidateArgs) -> ExitCode {
+    let m = match Model::load(&a.model) {
+        Ok(m) => m,
+        Err(e) => return fail(e),
+    };
+    if !(a.payload.is_finite() && (0.0..=10.0).contains(&a.payload)) {
+        return fail("--payload must be in [0, 10] kg");
+    }
+    let moves = validate::random_moves(a.seed, a.moves, a.payload, 15.0);
+    let (rows, s) = validate::compare(&m.network(), &moves);
+    if a.json {
+        let v = serde_json::json!({ "summary": s, "moves": rows });
+        println!("{}", serde_json::to_string_pretty(&v).expect("plain data"));
+    } else {
+        print_validation(&rows, &s);
+    }
+    ExitCode::SUCCESS
+}
