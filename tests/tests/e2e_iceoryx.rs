@@ -1,0 +1,600 @@
+//! End-to-end tests of the real-time service: `reach-plant` and `reach-controller run` spawned as
+//! processes on short scenarios, talking over iceoryx2 shared memory.
+//!
+//! Each test uses its own `--service-prefix` (so its iceoryx2 files are `iox2_<prefix>_*`), a
+//! temporary directory, and a watchdog that kills every child after 60 s. The tests run one at a
+//! time (a mutex) so that on a small machine they do not steal each other's CPU and cause misses.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::{Mutex, Once};
+use std::time::{Duration, Instant};
+
+static SERIAL: Mutex<()> = Mutex::new(());
+static BUILD: Once = Once::new();
+
+const WATCHDOG: Duration = Duration::from_secs(60);
+
+/// target/<profile>/ of this test executable (target/<profile>/deps/e2e_iceoryx-*).
+fn bin_dir() -> PathBuf {
+    let exe = std::env::current_exe().expect("test executable path");
+    exe.parent()
+        .and_then(Path::parent)
+        .expect("target/<profile>/deps/<test>")
+        .to_path_buf()
+}
+
+/// The daemon binaries, built once if missing or older than the sources are not tracked: the
+/// test runs `cargo build -p reach-plant -p reach-controller` (same profile) once per process.
+fn bins() -> (PathBuf, PathBuf) {
+    let dir = bin_dir();
+    BUILD.call_once(|| {
+        let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+        let mut cmd = Command::new(cargo);
+        cmd.args(["build", "-q", "-p", "reach-plant", "-p", "reach-controller"]);
+        if dir.file_name().is_some_and(|n| n == "release") {
+            cmd.arg("--release");
+        }
+        cmd.current_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/.."));
+        let st = cmd.status().expect("running cargo build");
+        assert!(st.success(), "cargo build of the daemons failed");
+    });
+    let plant = dir.join("reach-plant");
+    let ctrl = dir.join("reach-controller");
+    assert!(plant.exists(), "{} missing", plant.display());
+    assert!(ctrl.exists(), "{} missing", ctrl.display());
+    (plant, ctrl)
+}
+
+struct TempDir(PathBuf);
+
+impl TempDir {
+    fn new(tag: &str) -> Self {
+        let p = std::env::temp_dir().join(format!("reach-e2e-{tag}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&p);
+        std::fs::create_dir_all(&p).unwrap();
+        TempDir(p)
+    }
+    fn path(&self, name: &str) -> PathBuf {
+        self.0.join(name)
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        if !std::thread::panicking() {
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
+    }
+}
+
+/// A child process killed on drop (the watchdog of a failing test).
+struct Proc {
+    child: Option<Child>,
+    name: &'static str,
+    stderr: PathBuf,
+}
+
+impl Proc {
+    fn spawn(name: &'static str, exe: &Path, args: &[&str], dir: &TempDir) -> Proc {
+        let stderr = dir.path(&format!("{name}.stderr"));
+        let child = Command::new(exe)
+            .args(args)
+            .env("RUST_LOG", "info")
+            .stdin(Stdio::null())
+            .stdout(std::fs::File::create(dir.path(&format!("{name}.stdout"))).unwrap())
+            .stderr(std::fs::File::create(&stderr).unwrap())
+            .spawn()
+            .unwrap_or_else(|e| panic!("spawning {}: {e}", exe.display()));
+        Proc {
+            child: Some(child),
+            name,
+            stderr,
+        }
+    }
+
+    fn pid(&self) -> i32 {
+        self.child.as_ref().unwrap().id() as i32
+    }
+
+    fn signal(&self, sig: i32) {
+        // SAFETY: plain kill(2) on our own child's pid.
+        unsafe { libc::kill(self.pid(), sig) };
+    }
+
+    fn stderr_text(&self) -> String {
+        std::fs::read_to_string(&self.stderr).unwrap_or_default()
+    }
+
+    /// Waits for the exit (panics, after killing it, when `deadline` passes).
+    fn wait_until(&mut self, deadline: Instant) -> ExitStatus {
+        let child = self.child.as_mut().unwrap();
+        loop {
+            if let Some(st) = child.try_wait().unwrap() {
+                self.child = None;
+                return st;
+            }
+            if Instant::now() > deadline {
+                let _ = child.kill();
+                let _ = child.wait();
+                self.child = None;
+                panic!(
+                    "watchdog: {} still running, killed; stderr:\n{}",
+                    self.name,
+                    self.stderr_text()
+                );
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    /// Waits until its stderr contains `text`.
+    fn wait_for_text(&mut self, text: &str, deadline: Instant) {
+        while !self.stderr_text().contains(text) {
+            if let Some(st) = self.child.as_mut().unwrap().try_wait().unwrap() {
+                panic!(
+                    "{} exited ({st}) before saying {text:?}:\n{}",
+                    self.name,
+                    self.stderr_text()
+                );
+            }
+            assert!(
+                Instant::now() < deadline,
+                "{} did not say {text:?}:\n{}",
+                self.name,
+                self.stderr_text()
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        if let Some(c) = self.child.as_mut() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+/// A short scenario: 500 Hz (2 ms period, 1 ms deadline: generous on a busy 2-core machine).
+const SCENARIO: &str = "rate_hz = 500\nstart = [0.40, 0.00, -0.20]\nadapt = ADAPT\n\
+    [[move]]\ntarget = [0.45, 0.10, -0.10]\ndamping = 450\ntimeout_s = 0.8\n\
+    [[move]]\ntarget = [0.40, -0.05, -0.15]\ndamping = 850\npayload_kg = 1.0\ntimeout_s = 0.4\n";
+
+fn scenario(dir: &TempDir, adapt: bool) -> PathBuf {
+    let p = dir.path("scenario.toml");
+    std::fs::write(&p, SCENARIO.replace("ADAPT", &adapt.to_string())).unwrap();
+    p
+}
+
+/// A small synthetic RBF model (deterministic), so the rbf path with EBP is exercised without a
+/// trained model file.
+fn synthetic_model(dir: &TempDir) -> PathBuf {
+    use reach_shared::model::Model;
+    use reach_shared::rbf::RbfParams;
+    let n = 40;
+    let mut seed = 0x9e37_79b9_7f4a_7c15u64;
+    let mut r = move || {
+        seed ^= seed << 13;
+        seed ^= seed >> 7;
+        seed ^= seed << 17;
+        (seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+    };
+    let params = RbfParams {
+        centers: (0..n * 10).map(|_| r()).collect(),
+        weights: (0..n * 3).map(|_| r()).collect(),
+        bias: [0.0; 3],
+        gamma: 0.3,
+        input_mean: [0.0, -0.5, -1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 650.0],
+        input_scale: [1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.1, 0.1, 0.1, 200.0],
+        output_mean: [0.0, 0.0, 0.0],
+        output_scale: [1.0, 1.0, 1.0],
+    };
+    let p = dir.path("synthetic.safetensors");
+    Model {
+        params,
+        metadata: Default::default(),
+    }
+    .save(&p)
+    .unwrap();
+    p
+}
+
+/// Entries named `iox2_<prefix>_*` in /dev/shm and (recursively) under /tmp/iceoryx2.
+fn leftovers(prefix: &str) -> Vec<String> {
+    let fp = format!("iox2_{prefix}_");
+    let mut out = Vec::new();
+    fn walk(dir: &Path, fp: &str, out: &mut Vec<String>, depth: u32) {
+        let Ok(rd) = std::fs::read_dir(dir) else {
+            return;
+        };
+        for e in rd.flatten() {
+            let name = e.file_name().to_string_lossy().into_owned();
+            if name.starts_with(fp) {
+                out.push(e.path().display().to_string());
+            }
+            if depth > 0 && e.file_type().is_ok_and(|t| t.is_dir()) {
+                walk(&e.path(), fp, out, depth - 1);
+            }
+        }
+    }
+    walk(Path::new("/dev/shm"), &fp, &mut out, 0);
+    walk(Path::new("/tmp/iceoryx2"), &fp, &mut out, 4);
+    out
+}
+
+fn prefix(tag: &str) -> String {
+    format!("e2e{}{tag}", std::process::id())
+}
+
+fn read_json(p: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap()
+}
+
+struct RunOutcome {
+    plant_log: PathBuf,
+    plant_summary: serde_json::Value,
+    controller_summary: serde_json::Value,
+}
+
+/// One plant + controller run to the end of the scenario.
+fn run_pair(dir: &TempDir, pfx: &str, scen: &Path, ctrl_args: &[&str], attempt: u32) -> RunOutcome {
+    let (plant, ctrl) = bins();
+    let deadline = Instant::now() + WATCHDOG;
+    let log = dir.path(&format!("plant{attempt}.csv"));
+    let psum = dir.path(&format!("plant{attempt}.json"));
+    let csum = dir.path(&format!("controller{attempt}.json"));
+    let mut cargs = vec![
+        "run",
+        "--service-prefix",
+        pfx,
+        "--exit-after-run",
+        "--summary",
+        csum.to_str().unwrap(),
+    ];
+    cargs.extend_from_slice(ctrl_args);
+    let mut c = Proc::spawn("controller", &ctrl, &cargs, dir);
+    let mut p = Proc::spawn(
+        "plant",
+        &plant,
+        &[
+            "--scenario",
+            scen.to_str().unwrap(),
+            "--log",
+            log.to_str().unwrap(),
+            "--summary",
+            psum.to_str().unwrap(),
+            "--service-prefix",
+            pfx,
+            "--wait-for-controller",
+            "20",
+        ],
+        dir,
+    );
+    let pst = p.wait_until(deadline);
+    assert!(pst.success(), "plant failed ({pst}):\n{}", p.stderr_text());
+    let cst = c.wait_until(deadline);
+    assert!(
+        cst.success(),
+        "controller failed ({cst}):\n{}",
+        c.stderr_text()
+    );
+    assert!(p.stderr_text().contains("reach-plant summary"));
+    assert!(c.stderr_text().contains("reach-controller summary"));
+    RunOutcome {
+        plant_log: log,
+        plant_summary: read_json(&psum),
+        controller_summary: read_json(&csum),
+    }
+}
+
+fn simulate(dir: &TempDir, scen: &Path, sim_args: &[&str]) -> PathBuf {
+    let (_, ctrl) = bins();
+    let log = dir.path("simulate.csv");
+    let mut args = vec![
+        "simulate",
+        "--scenario",
+        scen.to_str().unwrap(),
+        "--log",
+        log.to_str().unwrap(),
+    ];
+    args.extend_from_slice(sim_args);
+    let out = Command::new(&ctrl).args(&args).output().unwrap();
+    assert!(
+        out.status.success(),
+        "simulate failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    log
+}
+
+/// Runs the pair until a run has no deadline miss (at most 3 tries: a miss on a loaded machine
+/// is legitimate, the comparison only holds without one) and compares the logs byte for byte.
+fn bit_for_bit(tag: &str, adapt: bool, ctrl_args: &[&str], sim_args: &[&str]) {
+    let dir = TempDir::new(tag);
+    let pfx = prefix(tag);
+    let scen = scenario(&dir, adapt);
+    let model;
+    let mut cargs: Vec<&str> = ctrl_args.to_vec();
+    let mut sargs: Vec<&str> = sim_args.to_vec();
+    if cargs.contains(&"rbf") {
+        model = synthetic_model(&dir);
+        cargs.extend_from_slice(&["--model", model.to_str().unwrap()]);
+        sargs.extend_from_slice(&["--model", model.to_str().unwrap()]);
+    }
+    let expected = std::fs::read(simulate(&dir, &scen, &sargs)).unwrap();
+    let mut misses = Vec::new();
+    for attempt in 0..3 {
+        let r = run_pair(&dir, &pfx, &scen, &cargs, attempt);
+        let m = r.plant_summary["misses"].as_u64().unwrap();
+        assert_eq!(r.plant_summary["dropped_rows"].as_u64(), Some(0));
+        assert!(r.controller_summary["samples"].as_u64().unwrap() > 0);
+        if adapt {
+            assert!(
+                r.controller_summary["ebp_steps"].as_u64().unwrap() > 0,
+                "the rbf run must adapt: {}",
+                r.controller_summary
+            );
+        }
+        let left = leftovers(&pfx);
+        assert!(left.is_empty(), "left after a clean stop: {left:?}");
+        if m == 0 {
+            let got = std::fs::read(&r.plant_log).unwrap();
+            assert!(
+                got == expected,
+                "{tag}: the plant log over iceoryx2 differs from the simulate log \
+                 ({} vs {} bytes)",
+                got.len(),
+                expected.len()
+            );
+            return;
+        }
+        misses.push(m);
+    }
+    panic!("{tag}: every run had deadline misses ({misses:?}); cannot compare bit for bit");
+}
+
+#[test]
+fn e2e_teacher_log_equals_simulate_bit_for_bit() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    bit_for_bit(
+        "teacher",
+        false,
+        &["--controller", "teacher"],
+        &["--controller", "teacher"],
+    );
+}
+
+#[test]
+fn e2e_teacher_event_wait_with_sensor_noise_bit_for_bit() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    // The plant draws the noise; the controller must see the same states as in simulate.
+    let dir = TempDir::new("noise");
+    let pfx = prefix("noise");
+    let scen = scenario(&dir, false);
+    let expected = std::fs::read(simulate(
+        &dir,
+        &scen,
+        &[
+            "--controller",
+            "teacher",
+            "--sensor-noise",
+            "0.5",
+            "--seed",
+            "7",
+        ],
+    ))
+    .unwrap();
+    let (plant, ctrl) = bins();
+    for attempt in 0..3 {
+        let deadline = Instant::now() + WATCHDOG;
+        let log = dir.path(&format!("p{attempt}.csv"));
+        let sum = dir.path(&format!("p{attempt}.json"));
+        let mut c = Proc::spawn(
+            "controller",
+            &ctrl,
+            &[
+                "run",
+                "--service-prefix",
+                &pfx,
+                "--exit-after-run",
+                "--wait",
+                "event",
+            ],
+            &dir,
+        );
+        let mut p = Proc::spawn(
+            "plant",
+            &plant,
+            &[
+                "--scenario",
+                scen.to_str().unwrap(),
+                "--log",
+                log.to_str().unwrap(),
+                "--summary",
+                sum.to_str().unwrap(),
+                "--service-prefix",
+                &pfx,
+                "--wait-for-controller",
+                "20",
+                "--wait",
+                "event",
+                "--sensor-noise",
+                "0.5",
+                "--seed",
+                "7",
+            ],
+            &dir,
+        );
+        assert!(p.wait_until(deadline).success(), "{}", p.stderr_text());
+        assert!(c.wait_until(deadline).success(), "{}", c.stderr_text());
+        if read_json(&sum)["misses"].as_u64() == Some(0) {
+            assert!(
+                std::fs::read(&log).unwrap() == expected,
+                "noisy logs differ"
+            );
+            assert!(leftovers(&pfx).is_empty());
+            return;
+        }
+    }
+    panic!("every run had deadline misses");
+}
+
+#[test]
+fn e2e_rbf_adapting_log_equals_simulate_bit_for_bit() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    // EBP after each torque: the daemon must run compute/send/adapt in simulate's order.
+    bit_for_bit(
+        "rbf",
+        true,
+        &["--controller", "rbf"],
+        &["--controller", "rbf"],
+    );
+}
+
+#[test]
+fn e2e_second_controller_is_refused() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = TempDir::new("lock");
+    let pfx = prefix("lock");
+    let (_, ctrl) = bins();
+    let deadline = Instant::now() + WATCHDOG;
+    let sum = dir.path("first.json");
+    let mut first = Proc::spawn(
+        "first",
+        &ctrl,
+        &[
+            "run",
+            "--service-prefix",
+            &pfx,
+            "--summary",
+            sum.to_str().unwrap(),
+        ],
+        &dir,
+    );
+    first.wait_for_text("real-time setup", deadline);
+    let mut second = Proc::spawn("second", &ctrl, &["run", "--service-prefix", &pfx], &dir);
+    let st = second.wait_until(deadline);
+    assert_eq!(st.code(), Some(3), "second: {}", second.stderr_text());
+    assert!(
+        second
+            .stderr_text()
+            .contains("another controller is already running"),
+        "{}",
+        second.stderr_text()
+    );
+    // The first one is unaffected and stops cleanly on SIGTERM.
+    first.signal(libc::SIGTERM);
+    let st = first.wait_until(deadline);
+    assert!(st.success(), "first: {st}\n{}", first.stderr_text());
+    assert_eq!(read_json(&sum)["stopped_by"], "SIGTERM");
+    let left = leftovers(&pfx);
+    assert!(left.is_empty(), "left after a clean stop: {left:?}");
+}
+
+#[test]
+fn e2e_killed_controller_safe_hold_then_dead_node_cleanup() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = TempDir::new("hold");
+    let pfx = prefix("hold");
+    let scen = scenario(&dir, false);
+    let (plant, ctrl) = bins();
+    let deadline = Instant::now() + WATCHDOG;
+    let log = dir.path("hold.csv");
+    let sum = dir.path("hold.json");
+    let mut c = Proc::spawn(
+        "controller",
+        &ctrl,
+        &["run", "--service-prefix", &pfx],
+        &dir,
+    );
+    let mut p = Proc::spawn(
+        "plant",
+        &plant,
+        &[
+            "--scenario",
+            scen.to_str().unwrap(),
+            "--log",
+            log.to_str().unwrap(),
+            "--summary",
+            sum.to_str().unwrap(),
+            "--service-prefix",
+            &pfx,
+            "--wait-for-controller",
+            "20",
+        ],
+        &dir,
+    );
+    c.wait_for_text("attached", deadline);
+    std::thread::sleep(Duration::from_millis(300));
+    c.signal(libc::SIGKILL); // dies without cleaning up: a dead node with the torque publisher
+    let _ = c.wait_until(deadline);
+    let st = p.wait_until(deadline);
+    assert!(st.success(), "plant: {st}\n{}", p.stderr_text());
+    let s = read_json(&sum);
+    assert!(s["safe_holds"].as_u64().unwrap() >= 1, "{s}");
+    assert!(s["misses"].as_u64().unwrap() > 2, "{s}");
+    assert!(p.stderr_text().contains("safe hold"));
+    let rows = reach_shared::log::read_file(&log).unwrap();
+    assert_eq!(rows.len() as u64, s["samples"].as_u64().unwrap());
+    assert!(rows.iter().all(|r| r.q.iter().all(|q| q.is_finite())));
+    // The arm is held: the last rows barely move.
+    let last = rows.last().unwrap();
+    assert!(last.qd.iter().all(|v| v.abs() < 0.5), "{last:?}");
+
+    // A new pair on the same prefix works: the dead controller's node (and its single torque
+    // publisher slot) is cleaned at start-up.
+    let r = run_pair(&dir, &pfx, &scen, &[], 9);
+    assert!(r.controller_summary["samples"].as_u64().unwrap() > 0);
+    let left = leftovers(&pfx);
+    assert!(left.is_empty(), "left after a clean stop: {left:?}");
+}
+
+#[test]
+fn e2e_sigterm_flushes_the_plant_log() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = TempDir::new("term");
+    let pfx = prefix("term");
+    let scen = scenario(&dir, false);
+    let (plant, ctrl) = bins();
+    let deadline = Instant::now() + WATCHDOG;
+    let log = dir.path("term.csv");
+    let sum = dir.path("term.json");
+    let mut c = Proc::spawn(
+        "controller",
+        &ctrl,
+        &["run", "--service-prefix", &pfx, "--exit-after-run"],
+        &dir,
+    );
+    let mut p = Proc::spawn(
+        "plant",
+        &plant,
+        &[
+            "--scenario",
+            scen.to_str().unwrap(),
+            "--log",
+            log.to_str().unwrap(),
+            "--summary",
+            sum.to_str().unwrap(),
+            "--service-prefix",
+            &pfx,
+            "--wait-for-controller",
+            "20",
+        ],
+        &dir,
+    );
+    p.wait_for_text("starting", deadline);
+    std::thread::sleep(Duration::from_millis(300));
+    p.signal(libc::SIGINT);
+    assert!(p.wait_until(deadline).success(), "{}", p.stderr_text());
+    // The plant's LAST sample tells the controller the run ended.
+    assert!(c.wait_until(deadline).success(), "{}", c.stderr_text());
+    let s = read_json(&sum);
+    assert_eq!(s["stopped_by"], "SIGINT");
+    let rows = reach_shared::log::read_file(&log).unwrap();
+    assert!(!rows.is_empty());
+    assert_eq!(rows.len() as u64, s["samples"].as_u64().unwrap());
+    assert!(leftovers(&pfx).is_empty());
+}
