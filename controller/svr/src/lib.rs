@@ -1,1 +1,313 @@
+//! ε-SVR with a Gaussian kernel, solved by LIBSVM's SMO algorithm, for three
+//! outputs that share one input matrix; the result is a merged RBF network.
+//!
+//! * [`fit_one`] trains one output; [`fit_three`] trains three outputs
+//!   concurrently against **one** shared LRU cache of `f32` kernel rows (the
+//!   kernel depends only on `x` and γ) and merges the support sets.
+//! * [`predict`] is the reference evaluator of the merged network,
+//!   `f(x) = Σ_i β_i K(x_i, x) + b` (LIBSVM's convention with `b = −ρ`).
+//!
+//! The solver reproduces LIBSVM's ε-SVR (`-s 3 -t 2`): second-order working
+//! set selection, shrinking with the final unshrink/recheck, gradient
+//! reconstruction, the same stopping rule, bias and dual objective. See
+//! `docs/svr.md` for the design and the measurements against `libsvm-rs` and
+//! scikit-learn.
+//!
+//! Results are deterministic: they do not depend on the number of threads, on
+//! the order in which concurrent solvers fill the cache, nor on which SIMD
+//! path (none, AVX2, AVX-512) the CPU gets.
 
+mod cache;
+mod kernel;
+mod simd;
+mod smo;
+pub mod synth;
+
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+pub use cache::CacheStats;
+
+/// Training parameters (LIBSVM's `-g -c -p -e -m -h`).
+#[derive(Clone, Debug, PartialEq)]
+pub struct SvrParams {
+    /// Kernel width: `K(a, b) = exp(−γ ‖a − b‖²)`. Must be positive.
+    pub gamma: f64,
+    /// Box constraint `C`. Must be positive.
+    pub c: f64,
+    /// Half-width ε of the insensitive tube. Must be non-negative.
+    pub epsilon: f64,
+    /// KKT tolerance of the stopping rule `m(α) − M(α) < tol` (LIBSVM `-e`).
+    pub tol: f64,
+    /// Kernel row cache in MiB (shared by all outputs of one fit).
+    pub cache_mb: usize,
+    /// LIBSVM's shrinking heuristic (`-h 1`).
+    pub shrinking: bool,
+    /// Iteration cap; the solution at the cap is returned.
+    pub max_iter: usize,
+}
+
+impl Default for SvrParams {
+    fn default() -> Self {
+        SvrParams {
+            gamma: 0.1,
+            c: 100.0,
+            epsilon: 0.01,
+            tol: 1e-3,
+            cache_mb: 1024,
+            shrinking: true,
+            max_iter: 10_000_000,
+        }
+    }
+}
+
+/// The solution of one output.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SvrSolution {
+    /// `β_i = α_i − α*_i`, one per training row (zero for non-support vectors).
+    pub coef: Vec<f64>,
+    /// Additive bias `b` (LIBSVM's `−ρ`).
+    pub bias: f64,
+    /// Dual objective as LIBSVM reports it: `½βᵀKβ − yᵀβ + ε Σ(α + α*)`.
+    pub dual_objective: f64,
+    /// SMO iterations.
+    pub iterations: usize,
+}
+
+impl SvrSolution {
+    /// Indices of the support vectors (`β_i ≠ 0`).
+    pub fn support(&self) -> Vec<usize> {
+        self.coef
+            .iter()
+            .enumerate()
+            .filter(|(_, b)| **b != 0.0)
+            .map(|(i, _)| i)
+            .collect()
+    }
+
+    /// `Σ_i β_i K(x_i, x_row) + b` over the training inputs `x` (row-major, `d` wide).
+    pub fn predict(&self, x: &[f64], d: usize, x_row: &[f64], gamma: f64) -> f64 {
+        let mut s = self.bias;
+        for (i, &b) in self.coef.iter().enumerate() {
+            if b != 0.0 {
+                s += b * gaussian(&x[i * d..(i + 1) * d], x_row, gamma);
+            }
+        }
+        s
+    }
+}
+
+/// Three outputs merged into one RBF network over the union of their support
+/// vectors.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RbfFit {
+    /// Row indices into `x` of the union of the support vectors, sorted.
+    pub support: Vec<usize>,
+    /// `support.len() × 3`, row-major; 0 where a row is not an SV of that output.
+    pub weights: Vec<f64>,
+    /// Additive bias of each output.
+    pub bias: [f64; 3],
+    /// The three individual solutions (full-length `coef`).
+    pub per_output: [SvrSolution; 3],
+    /// Kernel cache counters of the shared cache.
+    pub cache: CacheStats,
+}
+
+impl RbfFit {
+    /// The centres `x[support]` as a row-major `support.len() × d` matrix.
+    pub fn centers(&self, x: &[f64], d: usize) -> Vec<f64> {
+        let mut c = Vec::with_capacity(self.support.len() * d);
+        for &i in &self.support {
+            c.extend_from_slice(&x[i * d..(i + 1) * d]);
+        }
+        c
+    }
+}
+
+/// `exp(−γ ‖a − b‖²)` in `f64`.
+pub fn gaussian(a: &[f64], b: &[f64], gamma: f64) -> f64 {
+    let mut d2 = 0.0;
+    for (p, q) in a.iter().zip(b) {
+        let t = p - q;
+        d2 += t * t;
+    }
+    (-gamma * d2).exp()
+}
+
+fn check(x: &[f64], d: usize, p: &SvrParams) -> usize {
+    assert!(d > 0, "d must be positive");
+    assert_eq!(x.len() % d, 0, "x.len() must be a multiple of d");
+    assert!(
+        p.gamma > 0.0 && p.gamma.is_finite(),
+        "gamma must be positive"
+    );
+    assert!(p.c > 0.0 && p.c.is_finite(), "C must be positive");
+    assert!(
+        p.epsilon >= 0.0 && p.epsilon.is_finite(),
+        "epsilon must be non-negative"
+    );
+    assert!(p.tol > 0.0, "tol must be positive");
+    assert!(x.iter().all(|v| v.is_finite()), "x must be finite");
+    x.len() / d
+}
+
+fn settings(p: &SvrParams) -> smo::Settings {
+    smo::Settings {
+        c: p.c,
+        epsilon: p.epsilon,
+        tol: p.tol,
+        shrinking: p.shrinking,
+        max_iter: p.max_iter,
+        path: simd::Path::detect(),
+    }
+}
+
+fn solution(o: smo::Outcome) -> SvrSolution {
+    SvrSolution {
+        coef: o.coef,
+        bias: o.bias,
+        dual_objective: o.obj,
+        iterations: o.iterations,
+    }
+}
+
+/// Trains one output. `x`: row-major `n × d`, `y`: length `n`.
+///
+/// # Panics
+/// On inconsistent shapes, non-finite inputs or invalid parameters.
+pub fn fit_one(x: &[f64], d: usize, y: &[f64], p: &SvrParams) -> SvrSolution {
+    let n = check(x, d, p);
+    assert_eq!(y.len(), n, "y must have one value per row of x");
+    assert!(y.iter().all(|v| v.is_finite()), "y must be finite");
+    let cache = cache::RowCache::new(kernel::KernelData::new(x, d, p.gamma), p.cache_mb);
+    let running = AtomicUsize::new(1);
+    let par = smo::Par {
+        running: &running,
+        threads: rayon::current_num_threads(),
+    };
+    solution(smo::solve(&cache, y, &settings(p), &par))
+}
+
+/// Trains three outputs sharing `x` and returns them merged as one RBF
+/// network. The three SMO solvers run concurrently (one OS thread each) and
+/// share one kernel row cache of `p.cache_mb` MiB, so a row computed for one
+/// output serves the others.
+///
+/// # Panics
+/// On inconsistent shapes, non-finite inputs or invalid parameters.
+pub fn fit_three(x: &[f64], d: usize, y: [&[f64]; 3], p: &SvrParams) -> RbfFit {
+    let n = check(x, d, p);
+    for yo in y {
+        assert_eq!(yo.len(), n, "each y must have one value per row of x");
+        assert!(yo.iter().all(|v| v.is_finite()), "y must be finite");
+    }
+    let cache = cache::RowCache::new(kernel::KernelData::new(x, d, p.gamma), p.cache_mb);
+    let s = settings(p);
+    let running = AtomicUsize::new(3);
+    let par = smo::Par {
+        running: &running,
+        threads: rayon::current_num_threads(),
+    };
+    let outs: Vec<smo::Outcome> = std::thread::scope(|scope| {
+        let handles: Vec<_> = y
+            .iter()
+            .map(|yo| {
+                let (cache, s, par, running) = (&cache, &s, &par, &running);
+                scope.spawn(move || {
+                    let o = smo::solve(cache, yo, s, par);
+                    running.fetch_sub(1, Ordering::Relaxed);
+                    o
+                })
+            })
+            .collect();
+        handles
+            .into_iter()
+            .map(|h| h.join().unwrap_or_else(|e| std::panic::resume_unwind(e)))
+            .collect()
+    });
+    let [a, b, c]: [smo::Outcome; 3] = match outs.try_into() {
+        Ok(v) => v,
+        Err(_) => unreachable!("three solvers"),
+    };
+    let per_output = [solution(a), solution(b), solution(c)];
+    let support: Vec<usize> = (0..n)
+        .filter(|&i| per_output.iter().any(|s| s.coef[i] != 0.0))
+        .collect();
+    let mut weights = Vec::with_capacity(support.len() * 3);
+    for &i in &support {
+        for s in &per_output {
+            weights.push(s.coef[i]);
+        }
+    }
+    RbfFit {
+        support,
+        weights,
+        bias: [per_output[0].bias, per_output[1].bias, per_output[2].bias],
+        per_output,
+        cache: cache.stats(),
+    }
+}
+
+/// Reference predictor of the merged network:
+/// `f_o(x) = Σ_s weights[s·3 + o] · exp(−γ ‖centers[s] − x‖²) + bias[o]`.
+/// `centers` is row-major `m × d`, `weights` is `m × 3`.
+pub fn predict(
+    x_row: &[f64],
+    centers: &[f64],
+    d: usize,
+    weights: &[f64],
+    bias: [f64; 3],
+    gamma: f64,
+) -> [f64; 3] {
+    assert_eq!(x_row.len(), d, "x_row must have d values");
+    assert_eq!(
+        centers.len() % d,
+        0,
+        "centers.len() must be a multiple of d"
+    );
+    let m = centers.len() / d;
+    assert_eq!(weights.len(), 3 * m, "weights must be m × 3");
+    let mut out = bias;
+    for (c, w) in centers.chunks_exact(d).zip(weights.chunks_exact(3)) {
+        let k = gaussian(c, x_row, gamma);
+        out[0] += w[0] * k;
+        out[1] += w[1] * k;
+        out[2] += w[2] * k;
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_simd_path_gives_the_same_solution() {
+        let ds = synth::rough(700, 10, 5, 0.05);
+        let p = SvrParams {
+            c: 10.0,
+            ..SvrParams::default()
+        };
+        let cache = cache::RowCache::new(kernel::KernelData::new(&ds.x, ds.d, p.gamma), 64);
+        let running = AtomicUsize::new(1);
+        let par = smo::Par {
+            running: &running,
+            threads: 1,
+        };
+        let mut first: Option<smo::Outcome> = None;
+        for path in simd::Path::all() {
+            let s = smo::Settings {
+                path,
+                ..settings(&p)
+            };
+            let o = smo::solve(&cache, &ds.y[0], &s, &par);
+            if let Some(f) = &first {
+                assert_eq!(f.coef, o.coef, "{path:?}");
+                assert_eq!(f.bias, o.bias);
+                assert_eq!(f.obj, o.obj);
+                assert_eq!(f.iterations, o.iterations);
+            } else {
+                first = Some(o);
+            }
+        }
+    }
+}
