@@ -53,7 +53,7 @@ pub struct Counts {
     pub hold_periods: u64,
     /// Times the safe hold was entered.
     pub holds: u64,
-    /// Torques that came for an earlier sample (late) and were discarded.
+    /// Torques that came too late (for an earlier sample, or sent after the deadline), discarded.
     pub stale_torques: u64,
     /// Torques with a foreign plant_id or protocol version, discarded.
     pub foreign_torques: u64,
@@ -271,7 +271,13 @@ impl Loop<'_, '_> {
                     if t.plant_id != plant_id || t.version != PROTOCOL_VERSION {
                         self.c.foreign_torques += 1;
                     } else if t.seq == seq {
-                        return Some(t);
+                        // Found after the deadline only because the plant itself was late to
+                        // look (preempted): on time if the controller sent it in time.
+                        if now_ns() <= deadline || t.send_ns <= deadline {
+                            return Some(t);
+                        }
+                        self.c.stale_torques += 1;
+                        return None;
                     } else if t.seq < seq {
                         self.c.stale_torques += 1;
                     }
@@ -284,7 +290,12 @@ impl Loop<'_, '_> {
                 return None;
             }
             if now < spin_end {
-                core::hint::spin_loop();
+                if self.a.wait == WaitMode::Hybrid {
+                    // Let a controller sharing this CPU run (returns at once on a CPU of its own).
+                    std::thread::yield_now();
+                } else {
+                    core::hint::spin_loop();
+                }
                 continue;
             }
             if let Err(e) = wait_event(&self.ports.torque_listener, deadline - now) {

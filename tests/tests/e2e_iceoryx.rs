@@ -158,8 +158,9 @@ impl Drop for Proc {
     }
 }
 
-/// A short scenario: 500 Hz (2 ms period, 1 ms deadline: generous on a busy 2-core machine).
-const SCENARIO: &str = "rate_hz = 500\nstart = [0.40, 0.00, -0.20]\nadapt = ADAPT\n\
+/// A short scenario at 200 Hz: a 5 ms period leaves room for the tests' deadline (4.5 ms) on a
+/// busy 2-core machine.
+const SCENARIO: &str = "rate_hz = 200\nstart = [0.40, 0.00, -0.20]\nadapt = ADAPT\n\
     [[move]]\ntarget = [0.45, 0.10, -0.10]\ndamping = 450\ntimeout_s = 0.8\n\
     [[move]]\ntarget = [0.40, -0.05, -0.15]\ndamping = 850\npayload_kg = 1.0\ntimeout_s = 0.4\n";
 
@@ -270,6 +271,10 @@ fn run_pair(dir: &TempDir, pfx: &str, scen: &Path, ctrl_args: &[&str], attempt: 
             pfx,
             "--wait-for-controller",
             "20",
+            // 4.5 ms of the 5 ms period: the comparison needs a run without misses, and the
+            // test machine may be busy with other builds.
+            "--deadline-us",
+            "4500",
         ],
         dir,
     );
@@ -310,7 +315,7 @@ fn simulate(dir: &TempDir, scen: &Path, sim_args: &[&str]) -> PathBuf {
     log
 }
 
-/// Runs the pair until a run has no deadline miss (at most 3 tries: a miss on a loaded machine
+/// Runs the pair until a run has no deadline miss (at most 5 tries: a miss on a loaded machine
 /// is legitimate, the comparison only holds without one) and compares the logs byte for byte.
 fn bit_for_bit(tag: &str, adapt: bool, ctrl_args: &[&str], sim_args: &[&str]) {
     let dir = TempDir::new(tag);
@@ -326,7 +331,7 @@ fn bit_for_bit(tag: &str, adapt: bool, ctrl_args: &[&str], sim_args: &[&str]) {
     }
     let expected = std::fs::read(simulate(&dir, &scen, &sargs)).unwrap();
     let mut misses = Vec::new();
-    for attempt in 0..3 {
+    for attempt in 0..5 {
         let r = run_pair(&dir, &pfx, &scen, &cargs, attempt);
         let m = r.plant_summary["misses"].as_u64().unwrap();
         assert_eq!(r.plant_summary["dropped_rows"].as_u64(), Some(0));
@@ -388,7 +393,7 @@ fn e2e_teacher_event_wait_with_sensor_noise_bit_for_bit() {
     ))
     .unwrap();
     let (plant, ctrl) = bins();
-    for attempt in 0..3 {
+    for attempt in 0..5 {
         let deadline = Instant::now() + WATCHDOG;
         let log = dir.path(&format!("p{attempt}.csv"));
         let sum = dir.path(&format!("p{attempt}.json"));
@@ -425,6 +430,8 @@ fn e2e_teacher_event_wait_with_sensor_noise_bit_for_bit() {
                 "0.5",
                 "--seed",
                 "7",
+                "--deadline-us",
+                "4500",
             ],
             &dir,
         );

@@ -84,8 +84,10 @@ pub struct ControllerLoop {
     plant_id: u64,
     last_seq: Option<u64>,
     last_t: f64,
-    last_state_send_ns: u64,
     period_ns: u64,
+    /// The plant's schedule: T_k ≈ phase_ns + k·period_ns (the least-delayed send_ns − k·P seen;
+    /// a late state does not shift the estimate of when the next one is due).
+    phase_ns: u64,
     ebp_prev_ns: u32,
     status_seq: u64,
     /// State published → received by the controller, ns.
@@ -108,8 +110,8 @@ impl ControllerLoop {
             plant_id: 0,
             last_seq: None,
             last_t: 0.0,
-            last_state_send_ns: 0,
             period_ns: 0,
+            phase_ns: 0,
             ebp_prev_ns: 0,
             status_seq: 0,
             uplink: Histogram::new(),
@@ -136,19 +138,20 @@ impl ControllerLoop {
         match self.cfg.wait {
             WaitMode::Event => wait_event(&self.ports.state_listener, timeout_ns).map(|_| ()),
             WaitMode::Spin => {
-                self.spin_until(end)?;
+                self.spin_until(end, false)?;
                 Ok(())
             }
             WaitMode::Hybrid => {
-                if self.period_ns > 0 && self.last_state_send_ns > 0 {
-                    let due = self.last_state_send_ns + self.period_ns;
+                if self.period_ns > 0 && self.phase_ns > 0 {
+                    let next = self.last_seq.map_or(0, |s| s + 1);
+                    let due = self.phase_ns + next * self.period_ns;
                     let wake = due.saturating_sub(self.cfg.spin_margin_ns);
                     if wake > start && wake < end {
                         sleep_until_ns(wake);
                     }
                     // Poll until half a period past the due time, then fall back to the event.
                     let poll_end = (due + self.period_ns / 2).min(end);
-                    if self.spin_until(poll_end)? {
+                    if self.spin_until(poll_end, true)? {
                         return Ok(());
                     }
                 }
@@ -161,9 +164,11 @@ impl ControllerLoop {
         }
     }
 
-    /// Polls the state subscriber until a sample is there (true) or `end_ns` (false).
+    /// Polls the state subscriber until a sample is there (true) or `end_ns` (false). With
+    /// `yield_cpu` each poll is followed by `sched_yield` (hybrid: if the plant shares this CPU,
+    /// polling must not keep it from publishing; on a CPU of its own the yield returns at once).
     #[inline]
-    fn spin_until(&self, end_ns: u64) -> Result<bool, HotError> {
+    fn spin_until(&self, end_ns: u64, yield_cpu: bool) -> Result<bool, HotError> {
         loop {
             if self
                 .ports
@@ -176,7 +181,11 @@ impl ControllerLoop {
             if now_ns() >= end_ns || crate::signal::stop_requested() {
                 return Ok(false);
             }
-            core::hint::spin_loop();
+            if yield_cpu {
+                std::thread::yield_now();
+            } else {
+                core::hint::spin_loop();
+            }
         }
     }
 
@@ -212,7 +221,7 @@ impl ControllerLoop {
             self.plant_id = s.plant_id;
             self.last_seq = None;
             self.period_ns = 0;
-            self.last_state_send_ns = 0;
+            self.phase_ns = 0;
             self.ebp_prev_ns = 0;
             self.stats.plants += 1;
         }
@@ -237,7 +246,12 @@ impl ControllerLoop {
         }
         self.last_seq = Some(s.seq);
         self.last_t = s.t;
-        self.last_state_send_ns = s.send_ns;
+        if self.period_ns > 0 && s.send_ns > 0 {
+            let phase = s.send_ns.saturating_sub(s.seq * self.period_ns);
+            if self.phase_ns == 0 || phase < self.phase_ns {
+                self.phase_ns = phase;
+            }
+        }
 
         let t0 = now_ns();
         let out = ctrl.compute(s);

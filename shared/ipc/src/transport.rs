@@ -485,7 +485,13 @@ pub fn wait_event(l: &Listener<Svc>, timeout_ns: u64) -> Result<bool, HotError> 
     } else {
         l.timed_wait(|_| {}, core::time::Duration::from_nanos(timeout_ns))
     };
-    n.map(|n| n > 0).map_err(|_| HotError::Wait)
+    match n {
+        Ok(n) => Ok(n > 0),
+        // A signal (SIGINT/SIGTERM) interrupted the wait: not an error, the caller checks its
+        // stop flag.
+        Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => Ok(false),
+        Err(_) => Err(HotError::Wait),
+    }
 }
 
 /// Removes the domain's persistent management segment (`iox2_P_*_node.*.global_mgmt` in
