@@ -16,6 +16,13 @@ set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$ROOT"
 
+case "${1:-}" in
+    -h|--help)
+        sed -n '2,14p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'
+        exit 0
+        ;;
+esac
+
 SCENARIO="${1:-scenarios/fig3.toml}"
 MODEL="${2:-models/default.safetensors}"
 PREFIX="${PREFIX:-reach-demo}"
