@@ -5,6 +5,7 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand, ValueEnum};
 
+mod plot;
 mod run;
 mod simulate;
 mod train;
@@ -44,6 +45,8 @@ enum Cmd {
     Train(train::TrainArgs),
     /// Runs the frozen network and the teacher on seeded random moves from rest and compares.
     Validate(train::ValidateArgs),
+    /// Draws stick diagrams, tip error and torques of a trajectory log (PNG or SVG).
+    Plot(plot::PlotArgs),
 }
 
 /// Flags of `simulate`.
@@ -73,6 +76,33 @@ pub struct SimulateArgs {
     /// Give the teacher the true payload of each move (a baseline; default: nominal model).
     #[arg(long)]
     pub teacher_knows_payload: bool,
+    #[command(flatten)]
+    pub adapt: AdaptArgs,
+}
+
+/// Learning rates of the on-line EBP adaptation (used when the scenario says `adapt = true`).
+#[derive(Debug, Clone, clap::Args)]
+pub struct AdaptArgs {
+    /// Learning rate of the output weights and the bias (normalised data).
+    #[arg(long, default_value_t = reach_shared::control::AdaptConfig::default().rates.weights)]
+    pub eta: f64,
+    /// Learning rate of the centers (0 keeps them fixed).
+    #[arg(long, default_value_t = reach_shared::control::AdaptConfig::default().rates.centers)]
+    pub eta_centers: f64,
+    /// Learning rate of γ (0 keeps it fixed).
+    #[arg(long, default_value_t = reach_shared::control::AdaptConfig::default().rates.gamma)]
+    pub eta_gamma: f64,
+}
+
+impl AdaptArgs {
+    pub fn config(&self) -> reach_shared::control::AdaptConfig {
+        let mut c = reach_shared::control::AdaptConfig::default();
+        c.rates.weights = self.eta;
+        c.rates.bias = self.eta;
+        c.rates.centers = self.eta_centers;
+        c.rates.gamma = self.eta_gamma;
+        c
+    }
 }
 
 fn main() -> ExitCode {
@@ -84,5 +114,6 @@ fn main() -> ExitCode {
         Cmd::Fit(a) => train::fit_main(a),
         Cmd::Train(a) => train::train_main(a),
         Cmd::Validate(a) => train::validate_main(a),
+        Cmd::Plot(a) => plot::main(a),
     }
 }

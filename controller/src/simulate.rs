@@ -11,16 +11,17 @@ use reach_shared::sim;
 use crate::{ControllerArg, SimulateArgs};
 
 /// Builds the controller a command asks for; a bad model is a message and exit code 2.
-pub fn build_controller(
+pub fn build_controller_with(
     kind: ControllerArg,
     model: Option<&std::path::Path>,
+    adapt: AdaptConfig,
 ) -> Result<Controller, (String, u8)> {
     match kind {
         ControllerArg::Teacher => Ok(Controller::teacher()),
         ControllerArg::Rbf => {
             let path = model.ok_or(("--controller rbf needs --model FILE".to_string(), 2))?;
             let m = Model::load(path).map_err(|e| (format!("{e}"), 2))?;
-            Ok(Controller::rbf(m.network(), AdaptConfig::default()))
+            Ok(Controller::rbf(m.network(), adapt))
         }
     }
 }
@@ -77,7 +78,7 @@ pub fn main(a: SimulateArgs) -> ExitCode {
         }
         None
     } else {
-        match build_controller(a.controller, a.model.as_deref()) {
+        match build_controller_with(a.controller, a.model.as_deref(), a.adapt.config()) {
             Ok(c) => Some(c),
             Err((msg, code)) => {
                 eprintln!("error: {msg}");

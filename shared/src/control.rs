@@ -47,8 +47,16 @@ pub struct AdaptConfig {
 
 impl Default for AdaptConfig {
     fn default() -> Self {
+        // Chosen by measurement (docs/adaptation.md): weights and bias at 2e-3 adapt to 1 kg within
+        // the first move; centers and γ above ~1e-5 destabilise the loop, so they move slowly.
         AdaptConfig {
-            rates: EbpRates::uniform(0.05),
+            rates: EbpRates {
+                weights: 2e-3,
+                bias: 2e-3,
+                centers: 1e-6,
+                gamma: 1e-6,
+                max_step: 0.05,
+            },
             reset_error: 50.0,
         }
     }
@@ -86,6 +94,8 @@ pub struct Counters {
     pub resets: u64,
 }
 
+// Built once per controller and never moved on the per-sample path: the size gap is harmless.
+#[allow(clippy::large_enum_variant)]
 enum Law {
     Teacher {
         model: Arm,
@@ -258,7 +268,7 @@ impl Controller {
                 let err = crate::math::sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2]);
                 // A non-finite weight shows up in the next prediction (compute resets then); γ and
                 // the error are checked here without a scan over all N parameters.
-                if !(err <= cfg.reset_error) || !net.gamma.is_finite() {
+                if err.is_nan() || err > cfg.reset_error || !net.gamma.is_finite() {
                     self.reset();
                     return AdaptOutcome::Reset;
                 }

@@ -23,7 +23,7 @@ pub const OUT: usize = 3;
 #[inline(always)]
 pub fn exp_neg(x: f64) -> f64 {
     const LOG2E: f64 = core::f64::consts::LOG2_E;
-    const LN2_HI: f64 = 6.931_471_803_691_238_164_9e-1;
+    const LN2_HI: f64 = 6.931_471_803_691_238e-1;
     const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
     // 1.5 · 2^52: adding it rounds to the nearest integer in the low mantissa bits.
     const SHIFTER: f64 = 6_755_399_441_055_744.0;
@@ -293,9 +293,9 @@ impl RbfNetwork {
                 gamma_grad += s * dist[i];
                 let step_c = (wc * s).clamp(-lim, lim);
                 if step_c != 0.0 {
-                    for d in 0..DIM {
+                    for (d, &xd) in xn.iter().enumerate() {
                         let c = &mut self.centers[d * n + i];
-                        *c += (step_c * (xn[d] - *c)).clamp(-lim, lim);
+                        *c += (step_c * (xd - *c)).clamp(-lim, lim);
                     }
                 }
                 w0[i] += (we * e[0] * phi[i]).clamp(-lim, lim);
@@ -303,8 +303,8 @@ impl RbfNetwork {
                 w2[i] += (we * e[2] * phi[i]).clamp(-lim, lim);
             }
         }
-        for o in 0..OUT {
-            self.bias[o] += (rates.bias * e[o]).clamp(-lim, lim);
+        for (b, &eo) in self.bias.iter_mut().zip(&e) {
+            *b += (rates.bias * eo).clamp(-lim, lim);
         }
         let dg = (rates.gamma * gamma_grad).clamp(-lim * g, lim * g);
         self.gamma = (g - dg).max(1e-6);

@@ -145,7 +145,7 @@ impl Scenario {
                     format!("{} is outside [0, 1] m", m.switch_within_m),
                 ));
             }
-            if !m.timeout_s.is_finite() || !(m.timeout_s > 0.0 && m.timeout_s <= 3600.0) {
+            if !(m.timeout_s.is_finite() && m.timeout_s > 0.0 && m.timeout_s <= 3600.0) {
                 return Err(field(
                     f("timeout_s"),
                     format!("{} is outside (0, 3600] s", m.timeout_s),

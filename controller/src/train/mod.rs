@@ -342,7 +342,10 @@ pub fn run_recipe(rc: &RecipeConfig, progress: bool) -> Model {
         generation.fresh_start.to_string(),
     );
     let mut f = fit_and_report(&d, &idx, &hold, &rc.fit, meta.clone());
-    let mut train = d.select(&idx);
+    // DAgger: aggregate every round's visited states (labelled by the teacher); each refit draws
+    // a third of the train set from the base data and two thirds from the aggregate.
+    let base = d.select(&idx);
+    let mut agg = Dataset::default();
     for round in 0..rc.dagger_rounds {
         let net = f.model.network();
         let extra = validate::dagger_round(
@@ -351,22 +354,22 @@ pub fn run_recipe(rc: &RecipeConfig, progress: bool) -> Model {
             rc.dagger_moves,
             rc.dagger_stride,
         );
-        // Keep the train set at its size: half old picks, half the states the network visited.
-        let keep = rc.fit.train_size / 2;
-        let old = train.select(&fit::pick(train.len(), keep, rc.fit.seed + round as u64));
-        let new = extra.select(&fit::pick(
-            extra.len(),
+        agg.extend(&extra);
+        let keep = rc.fit.train_size / 3;
+        let mut train = base.select(&fit::pick(base.len(), keep, rc.fit.seed + round as u64));
+        let new = agg.select(&fit::pick(
+            agg.len(),
             rc.fit.train_size - keep,
             rc.fit.seed + 77 + round as u64,
         ));
         eprintln!(
-            "dagger round {}: {} visited states labelled, training on {} old + {} new",
+            "dagger round {}: {} visited states labelled ({} aggregated), training on {} base + {} visited",
             round + 1,
             extra.len(),
-            old.len(),
+            agg.len(),
+            train.len(),
             new.len()
         );
-        train = old;
         train.extend(&new);
         let all_idx: Vec<usize> = (0..train.len()).collect();
         f = fit_and_report(&train, &all_idx, &hold, &rc.fit, meta.clone());
