@@ -29,6 +29,9 @@ pub enum ControllerArg {
     Teacher,
     /// The learned RBF network from `--model`; adapts on-line when the scenario says `adapt = true`.
     Rbf,
+    /// A classical baseline: the teacher's reference motion tracked by a one-parameter
+    /// Slotine–Li adaptive law for the tip payload (always adapting).
+    SlotineLi,
 }
 
 #[derive(Debug, Subcommand)]

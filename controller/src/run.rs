@@ -164,6 +164,7 @@ fn daemon(a: &RunArgs) -> Result<(), (u8, String)> {
         match a.controller {
             ControllerArg::Teacher => "teacher",
             ControllerArg::Rbf => "rbf",
+            ControllerArg::SlotineLi => "slotine-li",
         },
         ctrl.network()
             .map_or(String::new(), |n| format!(" ({} centers)", n.len())),
@@ -299,7 +300,7 @@ fn summarise(
         };
         let v = serde_json::json!({
             "role": "controller",
-            "controller": match a.controller { ControllerArg::Teacher => "teacher", ControllerArg::Rbf => "rbf" },
+            "controller": match a.controller { ControllerArg::Teacher => "teacher", ControllerArg::Rbf => "rbf", ControllerArg::SlotineLi => "slotine-li" },
             "stopped_by": stop_s,
             "wait": a.wait.name(),
             "wall_s": wall_s,

@@ -18,6 +18,10 @@ pub fn build_controller_with(
 ) -> Result<Controller, (String, u8)> {
     match kind {
         ControllerArg::Teacher => Ok(Controller::teacher()),
+        ControllerArg::SlotineLi => Ok(Controller::slotine_li(
+            reach_shared::slotine::SlotineLiGains::default(),
+            1e-3,
+        )),
         ControllerArg::Rbf => {
             let path = model.ok_or(("--controller rbf needs --model FILE".to_string(), 2))?;
             let m = Model::load(path).map_err(|e| (format!("{e}"), 2))?;

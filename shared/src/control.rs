@@ -10,6 +10,7 @@ use glam::DVec3;
 use crate::arm::{Arm, Geometry};
 use crate::msg::{InvalidState, StateSample, state_flags, torque_flags};
 use crate::rbf::{DIM, EbpError, EbpRates, RbfNetwork};
+use crate::slotine::{SlotineLi, SlotineLiGains};
 use crate::teacher;
 
 /// Which law computes the torque.
@@ -17,6 +18,7 @@ use crate::teacher;
 pub enum ControllerKind {
     Teacher,
     Rbf,
+    SlotineLi,
 }
 
 /// The network input x = [q, q̇, r − r_d, C] of a state sample.
@@ -100,6 +102,7 @@ enum Law {
     Teacher {
         model: Arm,
     },
+    SlotineLi(SlotineLi),
     Rbf {
         net: RbfNetwork,
         trained: RbfNetwork,
@@ -127,6 +130,20 @@ impl Controller {
     /// The teacher on a given model of the arm (e.g. one that knows the payload).
     pub fn teacher_on(model: Arm) -> Self {
         Self::with_law(Law::Teacher { model })
+    }
+
+    /// The classical baseline: a one-parameter Slotine–Li adaptive law for the tip payload
+    /// (always adapting), at control period `dt`.
+    pub fn slotine_li(gains: SlotineLiGains, dt: f64) -> Self {
+        Self::with_law(Law::SlotineLi(SlotineLi::new(gains, dt)))
+    }
+
+    /// The payload estimate of the Slotine–Li law (None for the other laws).
+    pub fn payload_estimate(&self) -> Option<f64> {
+        match &self.law {
+            Law::SlotineLi(l) => Some(l.m_hat),
+            _ => None,
+        }
     }
 
     /// The RBF network; adapts when the scenario asks for it.
@@ -157,6 +174,7 @@ impl Controller {
         match self.law {
             Law::Teacher { .. } => ControllerKind::Teacher,
             Law::Rbf { .. } => ControllerKind::Rbf,
+            Law::SlotineLi(_) => ControllerKind::SlotineLi,
         }
     }
 
@@ -168,7 +186,7 @@ impl Controller {
     pub fn network(&self) -> Option<&RbfNetwork> {
         match &self.law {
             Law::Rbf { net, .. } => Some(net),
-            Law::Teacher { .. } => None,
+            Law::Teacher { .. } | Law::SlotineLi(_) => None,
         }
     }
 
@@ -222,6 +240,13 @@ impl Controller {
             Law::Teacher { model } => {
                 teacher::torque(model, &s.q, &s.qd, DVec3::from_array(s.target), s.damping)
             }
+            Law::SlotineLi(l) => teacher::clip(l.torque(
+                &s.q,
+                &s.qd,
+                DVec3::from_array(s.target),
+                s.damping,
+                s.move_index,
+            )),
             Law::Rbf { net, trained, .. } => {
                 if s.adapt() {
                     flags |= torque_flags::ADAPTING;

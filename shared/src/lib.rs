@@ -13,6 +13,7 @@ pub mod control;
 pub mod math;
 pub mod msg;
 pub mod rbf;
+pub mod slotine;
 pub mod teacher;
 
 #[cfg(feature = "std")]
