@@ -5,6 +5,7 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand, ValueEnum};
 
+mod compare;
 mod plot;
 mod run;
 mod simulate;
@@ -50,6 +51,9 @@ enum Cmd {
     Validate(train::ValidateArgs),
     /// Draws stick diagrams, tip error and torques of a trajectory log (PNG or SVG).
     Plot(plot::PlotArgs),
+    /// Teacher (true/nominal payload), frozen and adaptive network, Slotine-Li side by side on
+    /// seeded random moves with 0, 1, 2 kg payloads.
+    Compare(compare::CompareArgs),
 }
 
 /// Flags of `simulate`.
@@ -118,5 +122,6 @@ fn main() -> ExitCode {
         Cmd::Train(a) => train::train_main(a),
         Cmd::Validate(a) => train::validate_main(a),
         Cmd::Plot(a) => plot::main(a),
+        Cmd::Compare(a) => compare::main(a),
     }
 }

@@ -1,0 +1,192 @@
+//! `reach-controller compare`: the controllers side by side on seeded random moves from rest with
+//! 0, 1 and 2 kg payloads the controllers are not told about (the teacher with the true payload
+//! is the reference).
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use rayon::prelude::*;
+use reach_shared::control::{AdaptConfig, Controller};
+use reach_shared::model::Model;
+use reach_shared::runner::{MoveMetrics, PlantOptions};
+use reach_shared::scenario::Scenario;
+use reach_shared::sim;
+use reach_shared::slotine::SlotineLiGains;
+use serde::Serialize;
+
+use crate::AdaptArgs;
+use crate::train::validate::random_moves;
+
+/// Flags of `compare`.
+#[derive(Debug, clap::Args)]
+pub struct CompareArgs {
+    /// Model file for the frozen and the adaptive network.
+    #[arg(long, default_value = "models/default.safetensors")]
+    pub model: PathBuf,
+    /// Number of random moves per payload.
+    #[arg(long, default_value_t = 20)]
+    pub moves: usize,
+    /// Seed of the moves.
+    #[arg(long, default_value_t = 7)]
+    pub seed: u64,
+    /// Payloads, kg.
+    #[arg(long, value_delimiter = ',', default_value = "0,1,2")]
+    pub payloads: Vec<f64>,
+    /// Noise σ on the measured tip acceleration, m/s².
+    #[arg(long, default_value_t = 0.0)]
+    pub sensor_noise: f64,
+    /// Print JSON instead of a table.
+    #[arg(long)]
+    pub json: bool,
+    #[command(flatten)]
+    pub adapt: AdaptArgs,
+}
+
+/// The controllers compared.
+const NAMES: [&str; 5] = [
+    "teacher, true payload",
+    "teacher, nominal model",
+    "frozen network",
+    "adaptive network (EBP)",
+    "Slotine-Li (1 parameter)",
+];
+
+#[derive(Debug, Clone, Serialize)]
+pub struct Row {
+    pub controller: &'static str,
+    pub payload_kg: f64,
+    pub moves: usize,
+    pub final_median_mm: f64,
+    pub final_worst_mm: f64,
+    /// |rise / rise of the teacher with the true payload − 1|, median and worst.
+    pub rise_rel_median: f64,
+    pub rise_rel_worst: f64,
+    pub path_median_mm: f64,
+    pub path_worst_mm: f64,
+    pub overshoot_worst_mm: f64,
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(|a, b| a.total_cmp(b));
+    v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
+}
+
+fn worst(v: &[f64]) -> f64 {
+    v.iter().fold(0.0f64, |a, &b| {
+        if a.is_nan() || b.is_nan() {
+            f64::NAN
+        } else {
+            a.max(b)
+        }
+    })
+}
+
+fn run_one(sc: &Scenario, which: usize, net: &Model, cfg: AdaptConfig, noise: f64) -> MoveMetrics {
+    let opts = PlantOptions {
+        acc_noise: noise,
+        seed: 11,
+        ..PlantOptions::default()
+    };
+    let mut sc = sc.clone();
+    let ignore = |_: &reach_shared::log::LogRow| Ok::<(), ()>(());
+    let r = match which {
+        0 => sim::simulate_teacher_knowing_payload(&sc, opts, ignore),
+        1 => sim::simulate(&sc, &mut Controller::teacher(), opts, ignore),
+        2 => sim::simulate(&sc, &mut Controller::rbf(net.network(), cfg), opts, ignore),
+        3 => {
+            sc.adapt = true;
+            sim::simulate(&sc, &mut Controller::rbf(net.network(), cfg), opts, ignore)
+        }
+        _ => sim::simulate(
+            &sc,
+            &mut Controller::slotine_li(SlotineLiGains::default(), sc.dt()),
+            opts,
+            ignore,
+        ),
+    };
+    r.expect("no log").moves[0]
+}
+
+pub fn main(a: CompareArgs) -> ExitCode {
+    let model = match Model::load(&a.model) {
+        Ok(m) => m,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    if let Some(p) = a
+        .payloads
+        .iter()
+        .find(|p| !(p.is_finite() && (0.0..=10.0).contains(*p)))
+    {
+        eprintln!("error: --payloads: {p} is outside [0, 10] kg");
+        return ExitCode::from(2);
+    }
+    let cfg = a.adapt.config();
+    let mut rows = Vec::new();
+    for &p in &a.payloads {
+        let moves = random_moves(a.seed, a.moves, p, 15.0);
+        // results[controller][move]
+        let results: Vec<Vec<MoveMetrics>> = (0..NAMES.len())
+            .map(|w| {
+                moves
+                    .par_iter()
+                    .map(|sc| run_one(sc, w, &model, cfg, a.sensor_noise))
+                    .collect()
+            })
+            .collect();
+        for (w, res) in results.iter().enumerate() {
+            let rise_rel: Vec<f64> = res
+                .iter()
+                .zip(&results[0])
+                .map(|(m, t)| (m.rise_s / t.rise_s - 1.0).abs())
+                .collect();
+            let finals: Vec<f64> = res.iter().map(|m| m.final_error * 1e3).collect();
+            let paths: Vec<f64> = res.iter().map(|m| m.path_deviation * 1e3).collect();
+            let overs: Vec<f64> = res.iter().map(|m| m.overshoot * 1e3).collect();
+            rows.push(Row {
+                controller: NAMES[w],
+                payload_kg: p,
+                moves: res.len(),
+                final_median_mm: median(finals.clone()),
+                final_worst_mm: worst(&finals),
+                rise_rel_median: median(rise_rel.clone()),
+                rise_rel_worst: worst(&rise_rel),
+                path_median_mm: median(paths.clone()),
+                path_worst_mm: worst(&paths),
+                overshoot_worst_mm: worst(&overs),
+            });
+        }
+    }
+    if a.json {
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&rows).expect("plain data")
+        );
+        return ExitCode::SUCCESS;
+    }
+    println!(
+        "| payload | controller | final median / worst (mm) | rise vs teacher, median / worst | path median / worst (mm) | overshoot worst (mm) |"
+    );
+    println!("|---|---|---|---|---|---|");
+    for r in &rows {
+        println!(
+            "| {} kg | {} | {:.3} / {:.3} | {:.1} % / {:.1} % | {:.2} / {:.2} | {:.3} |",
+            r.payload_kg,
+            r.controller,
+            r.final_median_mm,
+            r.final_worst_mm,
+            r.rise_rel_median * 100.0,
+            r.rise_rel_worst * 100.0,
+            r.path_median_mm,
+            r.path_worst_mm,
+            r.overshoot_worst_mm
+        );
+    }
+    println!(
+        "{} seeded random moves from rest (seed {}), C in [450, 850], sensor noise {} m/s²",
+        a.moves, a.seed, a.sensor_noise
+    );
+    ExitCode::SUCCESS
+}
