@@ -32,15 +32,17 @@ def fit_capturing_libsvm_output(model, x, y):
         os.dup2(tmp.fileno(), 1)
         try:
             t0 = time.perf_counter()
+            c0 = time.process_time()
             model.fit(x, y)
             dt = time.perf_counter() - t0
+            cpu = time.process_time() - c0
         finally:
             os.dup2(saved, 1)
             os.close(saved)
         tmp.seek(0)
         text = tmp.read().decode(errors="replace")
     m = re.findall(r"obj = (-?[0-9.eE+-]+)", text)
-    return dt, (float(m[-1]) if m else None)
+    return dt, cpu, (float(m[-1]) if m else None)
 
 
 def main():
@@ -50,6 +52,7 @@ def main():
     x = np.fromfile(os.path.join(wd, "x.f64"), dtype="<f8").reshape(n, d)
     outputs = []
     total = 0.0
+    total_cpu = 0.0
     for o in range(3):
         y = np.fromfile(os.path.join(wd, f"y{o}.f64"), dtype="<f8")
         model = SVR(
@@ -62,8 +65,9 @@ def main():
             shrinking=meta["shrinking"],
             verbose=True,
         )
-        dt, obj = fit_capturing_libsvm_output(model, x, y)
+        dt, cpu, obj = fit_capturing_libsvm_output(model, x, y)
         total += dt
+        total_cpu += cpu
         outputs.append(
             {
                 "seconds": dt,
@@ -75,7 +79,7 @@ def main():
         )
         print(f"output {o}: {dt:.2f} s, {len(model.support_)} SVs, obj {obj}", file=sys.stderr)
     json.dump(
-        {"version": sklearn.__version__, "seconds": total, "outputs": outputs},
+        {"version": sklearn.__version__, "seconds": total, "cpu_seconds": total_cpu, "outputs": outputs},
         open(os.path.join(wd, "result.json"), "w"),
     )
 

@@ -72,11 +72,36 @@ struct Model {
     bias: f64,
 }
 
+/// Per solver: dual objectives, SV counts, union SV count, held-out RMSEs.
+type Stats = (Vec<f64>, Vec<usize>, usize, Vec<f64>);
+
 struct Row {
     name: String,
     seconds: f64,
+    cpu_seconds: f64,
     models: Vec<Model>,
     reported_obj: Option<[f64; 3]>,
+}
+
+/// User + system CPU seconds of this process so far (Linux `/proc/self/stat`).
+fn cpu_seconds() -> f64 {
+    let stat = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
+    let after = stat.rsplit_once(')').map_or("", |(_, r)| r);
+    let f: Vec<&str> = after.split_whitespace().collect();
+    let ticks = |i: usize| {
+        f.get(i)
+            .and_then(|v| v.parse::<f64>().ok())
+            .unwrap_or(f64::NAN)
+    };
+    // Fields 14 and 15 of the stat line are at 11 and 12 after the command name.
+    (ticks(11) + ticks(12)) / 100.0
+}
+
+fn loadavg() -> String {
+    std::fs::read_to_string("/proc/loadavg")
+        .unwrap_or_default()
+        .trim()
+        .to_string()
 }
 
 fn exact_obj(tr: &Dataset, y: &[f64], m: &Model, p: &SvrParams) -> f64 {
@@ -148,6 +173,7 @@ fn run_libsvm(tr: &Dataset, p: &SvrParams) -> Row {
         ..Default::default()
     };
     let t0 = Instant::now();
+    let c0 = cpu_seconds();
     let mut models = Vec::new();
     for o in 0..3 {
         let prob = SvmProblem {
@@ -167,6 +193,7 @@ fn run_libsvm(tr: &Dataset, p: &SvrParams) -> Row {
     Row {
         name: "libsvm-rs 0.9 (3 outputs sequential, 1 thread)".into(),
         seconds: t0.elapsed().as_secs_f64(),
+        cpu_seconds: cpu_seconds() - c0,
         models,
         reported_obj: None,
     }
@@ -236,6 +263,7 @@ fn run_sklearn(a: &Args, tr: &Dataset, p: &SvrParams) -> Option<Row> {
             res["version"].as_str().unwrap_or("?")
         ),
         seconds: res["seconds"].as_f64().expect("seconds"),
+        cpu_seconds: res["cpu_seconds"].as_f64().unwrap_or(f64::NAN),
         models,
         reported_obj: Some(objs),
     })
@@ -266,7 +294,9 @@ fn main() {
     );
 
     let mut rows = Vec::new();
+    println!("load average before: {}", loadavg());
     let t0 = Instant::now();
+    let c0 = cpu_seconds();
     let fit = fit_three(&tr.x, tr.d, tr.ys(), &p);
     let secs = t0.elapsed().as_secs_f64();
     eprintln!(
@@ -281,6 +311,7 @@ fn main() {
     rows.push(Row {
         name: "reach-svr fit_three (shared cache, 2 cores)".into(),
         seconds: secs,
+        cpu_seconds: cpu_seconds() - c0,
         reported_obj: Some([
             fit.per_output[0].dual_objective,
             fit.per_output[1].dual_objective,
@@ -297,11 +328,13 @@ fn main() {
     });
     if a.sequential {
         let t0 = Instant::now();
+        let c0 = cpu_seconds();
         let sols: Vec<_> = (0..3).map(|o| fit_one(&tr.x, tr.d, &tr.y[o], &p)).collect();
         let secs = t0.elapsed().as_secs_f64();
         rows.push(Row {
             name: "reach-svr fit_one x3 (sequential, separate caches)".into(),
             seconds: secs,
+            cpu_seconds: cpu_seconds() - c0,
             reported_obj: Some([
                 sols[0].dual_objective,
                 sols[1].dual_objective,
@@ -328,30 +361,49 @@ fn main() {
         rows.push(r);
     }
 
+    println!("load average after: {}", loadavg());
     println!();
+    let sk = rows.iter().position(|r| r.name.starts_with("scikit-learn"));
+    let stats: Vec<Stats> = rows
+        .iter()
+        .map(|r| {
+            let objs = (0..3)
+                .map(|o| exact_obj(&tr, &tr.y[o], &r.models[o], &p))
+                .collect();
+            let nsv = r
+                .models
+                .iter()
+                .map(|m| m.coef.iter().filter(|c| **c != 0.0).count())
+                .collect();
+            let union = (0..tr.n)
+                .filter(|&i| r.models.iter().any(|m| m.coef[i] != 0.0))
+                .count();
+            let e = (0..3)
+                .map(|o| rmse(&tr, &te, o, &r.models[o], p.gamma))
+                .collect();
+            (objs, nsv, union, e)
+        })
+        .collect();
     println!(
-        "| solver | time (s) | dual objective (out 0 / 1 / 2) | SVs (out 0 / 1 / 2; union) | held-out RMSE (out 0 / 1 / 2) |"
+        "| solver | wall (s) | CPU (s) | speed-up vs sklearn (wall) | dual objective (out 0 / 1 / 2) | SVs (out 0 / 1 / 2; union) | held-out RMSE (out 0 / 1 / 2) | RMSE vs sklearn |"
     );
-    println!("|---|---:|---|---|---|");
-    for r in &rows {
-        let objs: Vec<f64> = (0..3)
-            .map(|o| exact_obj(&tr, &tr.y[o], &r.models[o], &p))
-            .collect();
-        let nsv: Vec<usize> = r
-            .models
-            .iter()
-            .map(|m| m.coef.iter().filter(|c| **c != 0.0).count())
-            .collect();
-        let union = (0..tr.n)
-            .filter(|&i| r.models.iter().any(|m| m.coef[i] != 0.0))
-            .count();
-        let e: Vec<f64> = (0..3)
-            .map(|o| rmse(&tr, &te, o, &r.models[o], p.gamma))
-            .collect();
+    println!("|---|---:|---:|---:|---|---|---|---|");
+    for (r, (objs, nsv, union, e)) in rows.iter().zip(&stats) {
+        let speed = sk.map_or("–".to_string(), |k| {
+            format!("{:.1}×", rows[k].seconds / r.seconds)
+        });
+        let rel = sk.map_or("–".to_string(), |k| {
+            (0..3)
+                .map(|o| format!("{:+.2} %", 100.0 * (e[o] / stats[k].3[o] - 1.0)))
+                .collect::<Vec<_>>()
+                .join(" / ")
+        });
         println!(
-            "| {} | {:.2} | {:.4} / {:.4} / {:.4} | {} / {} / {}; {} | {:.5} / {:.5} / {:.5} |",
+            "| {} | {:.2} | {:.2} | {} | {:.4} / {:.4} / {:.4} | {} / {} / {}; {} | {:.5} / {:.5} / {:.5} | {} |",
             r.name,
             r.seconds,
+            r.cpu_seconds,
+            speed,
             objs[0],
             objs[1],
             objs[2],
@@ -361,7 +413,8 @@ fn main() {
             union,
             e[0],
             e[1],
-            e[2]
+            e[2],
+            rel
         );
         if let Some(ro) = r.reported_obj {
             eprintln!(

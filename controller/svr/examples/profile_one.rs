@@ -1,7 +1,7 @@
 //! Times `fit_one` on one output, or `fit_three` (argument `three`), on the
 //! synthetic arm data: a profiling harness.
 //!
-//! `cargo run --release -p reach-svr --example profile_one -- [n] [noise] [output|three] [shrinking 0|1] [cache_mb]`
+//! `cargo run --release -p reach-svr --example profile_one -- [n] [noise] [output|three] [shrinking 0|1] [cache_mb] [max_iter]`
 use std::time::Instant;
 
 fn main() {
@@ -11,10 +11,14 @@ fn main() {
     let which = a.get(2).map_or("0", |s| s.as_str());
     let shrinking = a.get(3).is_none_or(|s| s != "0");
     let cache_mb = a.get(4).map_or(1024, |s| s.parse().expect("cache_mb"));
+    let max_iter = a
+        .get(5)
+        .map_or(10_000_000, |s| s.parse().expect("max_iter"));
     let ds = reach_svr::synth::arm_like(n, 10, 1, noise);
     let p = reach_svr::SvrParams {
         shrinking,
         cache_mb,
+        max_iter,
         ..Default::default()
     };
     let t0 = Instant::now();

@@ -103,6 +103,10 @@ impl RowCache {
         self.kd.n()
     }
 
+    pub(crate) fn kernel(&self) -> &KernelData {
+        &self.kd
+    }
+
     fn lock(&self) -> MutexGuard<'_, Lru> {
         // A panic elsewhere cannot leave the list half-updated in a way that
         // matters more than the panic itself; keep going with the data.

@@ -16,11 +16,11 @@
 use rayon::prelude::*;
 
 /// Block of `j`s whose dot products are accumulated together.
-const BLK: usize = 64;
+const BLK: usize = 32;
 /// Chunk of a row given to one rayon task when a row is split between threads.
 const PAR_CHUNK: usize = 4096;
 
-/// Instruction-set level the hot loops were compiled for.
+/// Instruction-set level the row kernel was compiled for.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub(crate) enum Isa {
     Generic,
@@ -31,15 +31,17 @@ pub(crate) enum Isa {
 }
 
 impl Isa {
+    /// Best available: AVX-512F (+FMA), AVX2 + FMA, or portable code.
+    /// `REACH_SVR_SIMD=portable|avx2` caps it (all give identical rows).
     pub(crate) fn detect() -> Isa {
         #[cfg(target_arch = "x86_64")]
         {
-            if std::env::var_os("REACH_SVR_NO_SIMD").is_some() {
+            let cap = std::env::var("REACH_SVR_SIMD").unwrap_or_default();
+            let fma = std::is_x86_feature_detected!("fma");
+            if cap == "portable" || !fma {
                 return Isa::Generic;
             }
-            if std::is_x86_feature_detected!("avx512f")
-                && std::env::var_os("REACH_SVR_NO_AVX512").is_none()
-            {
+            if cap != "avx2" && std::is_x86_feature_detected!("avx512f") {
                 return Isa::Avx512;
             }
             if std::is_x86_feature_detected!("avx2") {
@@ -47,6 +49,26 @@ impl Isa {
             }
         }
         Isa::Generic
+    }
+}
+
+/// Points to evaluate a row against: point `t` has coordinates
+/// `cols[k * stride + t]` (`k < d`) and squared norm `norms[t]`.
+#[derive(Clone, Copy)]
+pub(crate) struct Cols<'a> {
+    pub cols: &'a [f32],
+    pub stride: usize,
+    pub norms: &'a [f32],
+}
+
+impl Cols<'_> {
+    /// The same points from `t0` on.
+    fn skip(self, t0: usize) -> Self {
+        Cols {
+            cols: &self.cols[t0..],
+            stride: self.stride,
+            norms: &self.norms[t0..],
+        }
     }
 }
 
@@ -58,11 +80,16 @@ pub(crate) struct KernelData {
     rows: Vec<f32>,
     /// Feature-major `d × n`.
     cols: Vec<f32>,
-    /// `‖x_i‖²`, accumulated in the same order as the dot products so that
-    /// `‖x_i‖² + ‖x_i‖² − 2 x_i·x_i` is exactly zero.
+    /// `‖x_i‖²`, accumulated with the same fused multiply-adds in the same
+    /// order as the dot products, so `‖x_i‖² + ‖x_i‖² − 2 x_i·x_i` is exactly 0.
     norms: Vec<f32>,
     neg_gamma: f32,
     isa: Isa,
+}
+
+/// `Σ_k a[k]·b[k]` as a chain of fused multiply-adds from 0, in order of `k`.
+fn dot_fma(a: impl Iterator<Item = f32>, b: impl Iterator<Item = f32>) -> f32 {
+    a.zip(b).fold(0.0f32, |acc, (p, q)| p.mul_add(q, acc))
 }
 
 impl KernelData {
@@ -79,13 +106,7 @@ impl KernelData {
         }
         let norms = rows
             .chunks_exact(d)
-            .map(|r| {
-                let mut acc = 0.0f32;
-                for &v in r {
-                    acc += v * v;
-                }
-                acc
-            })
+            .map(|r| dot_fma(r.iter().copied(), r.iter().copied()))
             .collect();
         KernelData {
             n,
@@ -102,17 +123,46 @@ impl KernelData {
         self.n
     }
 
-    /// Writes `K(x_i, x_j)` for `j in j0..j0 + out.len()` into `out`.
-    fn row_part(&self, i: usize, j0: usize, out: &mut [f32]) {
-        assert!(i < self.n && j0 + out.len() <= self.n);
+    pub(crate) fn d(&self) -> usize {
+        self.d
+    }
+
+    /// All points, in original order.
+    pub(crate) fn all(&self) -> Cols<'_> {
+        Cols {
+            cols: &self.cols,
+            stride: self.n,
+            norms: &self.norms,
+        }
+    }
+
+    /// Point `i` as a column-major copy source: `(coordinates, ‖x_i‖²)`.
+    pub(crate) fn point(&self, i: usize) -> (&[f32], f32) {
+        (&self.rows[i * self.d..(i + 1) * self.d], self.norms[i])
+    }
+
+    /// `out[t] = K(x_i, point t of c)` for `t < out.len()`.
+    pub(crate) fn row_against(&self, i: usize, c: Cols<'_>, out: &mut [f32]) {
+        let m = out.len();
+        assert!(i < self.n);
+        assert!(c.norms.len() >= m && (m == 0 || c.cols.len() >= (self.d - 1) * c.stride + m));
+        let (xi, ni) = self.point(i);
+        let e = Eval {
+            xi,
+            ni,
+            neg_gamma: self.neg_gamma,
+            c,
+        };
         match self.isa {
             #[cfg(target_arch = "x86_64")]
-            // SAFETY: `Isa::Avx512` is only chosen after `is_x86_feature_detected!("avx512f")`.
-            Isa::Avx512 => unsafe { row_avx512(self, i, j0, out) },
+            // SAFETY: `Isa::Avx512` is only chosen after detecting AVX-512F and
+            // FMA; the bounds of `c` were asserted above.
+            Isa::Avx512 => unsafe { eval_avx512(&e, out) },
             #[cfg(target_arch = "x86_64")]
-            // SAFETY: `Isa::Avx2` is only chosen after `is_x86_feature_detected!("avx2")`.
-            Isa::Avx2 => unsafe { row_avx2(self, i, j0, out) },
-            Isa::Generic => row_impl(self, i, j0, out),
+            // SAFETY: `Isa::Avx2` is only chosen after detecting AVX2 and FMA;
+            // the bounds of `c` were asserted above.
+            Isa::Avx2 => unsafe { eval_avx2(&e, out) },
+            Isa::Generic => e.tail(out, 0),
         }
     }
 
@@ -123,49 +173,193 @@ impl KernelData {
         if parallel && self.n >= 2 * PAR_CHUNK {
             out.par_chunks_mut(PAR_CHUNK)
                 .enumerate()
-                .for_each(|(c, o)| self.row_part(i, c * PAR_CHUNK, o));
+                .for_each(|(c, o)| self.row_against(i, self.all().skip(c * PAR_CHUNK), o));
         } else {
-            self.row_part(i, 0, out);
+            self.row_against(i, self.all(), out);
+        }
+    }
+}
+
+/// One row evaluation: point `x_i` against the points of `c`.
+struct Eval<'a> {
+    xi: &'a [f32],
+    ni: f32,
+    neg_gamma: f32,
+    c: Cols<'a>,
+}
+
+impl Eval<'_> {
+    /// Elements `from..` one at a time (the same operations as the SIMD blocks).
+    fn tail(&self, out: &mut [f32], from: usize) {
+        let c = &self.c;
+        for (t, o) in out.iter_mut().enumerate().skip(from) {
+            let dot = dot_fma(
+                self.xi.iter().copied(),
+                (0..self.xi.len()).map(|k| c.cols[k * c.stride + t]),
+            );
+            *o = finish(self.ni, c.norms[t], dot, self.neg_gamma);
         }
     }
 }
 
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-fn row_avx2(kd: &KernelData, i: usize, j0: usize, out: &mut [f32]) {
-    row_impl(kd, i, j0, out)
+#[target_feature(enable = "avx2,fma")]
+unsafe fn eval_avx2(e: &Eval<'_>, out: &mut [f32]) {
+    let full = out.len() / BLK * BLK;
+    // SAFETY: AVX2 and FMA are enabled here and detected by the caller, which
+    // also checked that `e.c` covers `out.len()` points.
+    unsafe { x86::rows_avx2(e, &mut out[..full]) };
+    e.tail(out, full);
 }
 
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-fn row_avx512(kd: &KernelData, i: usize, j0: usize, out: &mut [f32]) {
-    row_impl(kd, i, j0, out)
+#[target_feature(enable = "avx512f,fma")]
+unsafe fn eval_avx512(e: &Eval<'_>, out: &mut [f32]) {
+    let full = out.len() / BLK * BLK;
+    // SAFETY: as in `eval_avx2`, with AVX-512F.
+    unsafe { x86::rows_avx512(e, &mut out[..full]) };
+    e.tail(out, full);
 }
 
-#[inline(always)]
-fn row_impl(kd: &KernelData, i: usize, j0: usize, out: &mut [f32]) {
-    let (n, d) = (kd.n, kd.d);
-    let xi = &kd.rows[i * d..i * d + d];
-    let ni = kd.norms[i];
-    let ng = kd.neg_gamma;
-    for (b, chunk) in out.chunks_mut(BLK).enumerate() {
-        let s = j0 + b * BLK;
-        let len = chunk.len();
-        let mut acc = [0.0f32; BLK];
-        let acc = &mut acc[..len];
-        for (k, &a) in xi.iter().enumerate() {
-            let col = &kd.cols[k * n + s..k * n + s + len];
-            for (ac, &c) in acc.iter_mut().zip(col) {
-                *ac += a * c;
+#[cfg(target_arch = "x86_64")]
+mod x86 {
+    //! Explicit SIMD row kernels: blocks of `BLK` (32) points with the dot
+    //! products in registers (fused multiply-adds, in order of `k`), then the
+    //! same distance/exp operations as [`super::finish`] / [`super::exp_neg`],
+    //! lane-wise.
+    //!
+    //! Contract: `out.len()` is a multiple of `BLK`, `e.c` covers `out.len()`
+    //! points, and the named instruction sets are available.
+
+    use super::{BLK, Eval};
+    use std::arch::x86_64::*;
+
+    const LOG2E: f32 = std::f32::consts::LOG2_E;
+    const MAGIC: f32 = 12_582_912.0;
+    const LN2_HI: f32 = 0.693_359_4;
+    const LN2_LO: f32 = -2.121_944_4e-4;
+    const P: [f32; 6] = [
+        1.987_569_1e-4,
+        1.398_199_9e-3,
+        8.333_452e-3,
+        4.166_579_6e-2,
+        1.666_666_5e-1,
+        0.5,
+    ];
+
+    macro_rules! row_kernel {
+        ($name:ident, $feat:literal, $w:expr, $v:ty, $vi:ty,
+         $set1:ident, $zero:ident, $load:ident, $store:ident, $add:ident, $sub:ident, $mul:ident, $fma:ident, $max:ident,
+         $cast_i:ident, $cast_f:ident, $sub_i:ident, $add_i:ident, $set1_i:ident, $slli:ident) => {
+            #[target_feature(enable = $feat)]
+            pub(super) unsafe fn $name(e: &Eval<'_>, out: &mut [f32]) {
+                const U: usize = BLK / $w;
+                // SAFETY: see the module contract; all offsets stay inside
+                // `e.c.cols`, `e.c.norms` and `out`.
+                unsafe {
+                    let ni = $set1(e.ni);
+                    let ng = $set1(e.neg_gamma);
+                    let (m2, zero, lo) = ($set1(-2.0), $zero(), $set1(-87.0));
+                    let (log2e, magic, ln2_hi, ln2_lo, one) = (
+                        $set1(LOG2E),
+                        $set1(MAGIC),
+                        $set1(LN2_HI),
+                        $set1(LN2_LO),
+                        $set1(1.0),
+                    );
+                    let bias_bits = $set1_i(0x4B40_0000);
+                    let e127 = $set1_i(127);
+                    let cols = e.c.cols.as_ptr();
+                    let stride = e.c.stride;
+                    let norms = e.c.norms.as_ptr();
+                    let mut b = 0;
+                    while b < out.len() {
+                        let mut acc: [$v; U] = [$zero(); U];
+                        for (k, &a) in e.xi.iter().enumerate() {
+                            let va = $set1(a);
+                            let c = cols.add(k * stride + b);
+                            for u in 0..U {
+                                acc[u] = $fma(va, $load(c.add(u * $w)), acc[u]);
+                            }
+                        }
+                        for u in 0..U {
+                            let nj = $load(norms.add(b + u * $w));
+                            let dist = $fma(m2, acc[u], $add(ni, nj));
+                            let dist = $max(dist, zero);
+                            let x = $max($mul(ng, dist), lo);
+                            let t = $fma(x, log2e, magic);
+                            let kf = $sub(t, magic);
+                            let ki: $vi = $sub_i($cast_i(t), bias_bits);
+                            let r = $fma(kf, $sub(zero, ln2_hi), x);
+                            let r = $fma(kf, $sub(zero, ln2_lo), r);
+                            let r2 = $mul(r, r);
+                            let mut p = $set1(P[0]);
+                            for &c in &P[1..] {
+                                p = $fma(p, r, $set1(c));
+                            }
+                            let ex = $add($fma(p, r2, r), one);
+                            let scale = $cast_f($slli::<23>($add_i(ki, e127)));
+                            $store(out.as_mut_ptr().add(b + u * $w), $mul(ex, scale));
+                        }
+                        b += BLK;
+                    }
+                }
             }
-        }
-        let nj = &kd.norms[s..s + len];
-        for ((o, &ac), &nj) in chunk.iter_mut().zip(acc.iter()).zip(nj) {
-            let dist = ni + nj - 2.0 * ac;
-            let dist = if dist > 0.0 { dist } else { 0.0 };
-            *o = exp_neg(ng * dist);
-        }
+        };
     }
+
+    row_kernel!(
+        rows_avx2,
+        "avx2,fma",
+        8,
+        __m256,
+        __m256i,
+        _mm256_set1_ps,
+        _mm256_setzero_ps,
+        _mm256_loadu_ps,
+        _mm256_storeu_ps,
+        _mm256_add_ps,
+        _mm256_sub_ps,
+        _mm256_mul_ps,
+        _mm256_fmadd_ps,
+        _mm256_max_ps,
+        _mm256_castps_si256,
+        _mm256_castsi256_ps,
+        _mm256_sub_epi32,
+        _mm256_add_epi32,
+        _mm256_set1_epi32,
+        _mm256_slli_epi32
+    );
+    row_kernel!(
+        rows_avx512,
+        "avx512f,fma",
+        16,
+        __m512,
+        __m512i,
+        _mm512_set1_ps,
+        _mm512_setzero_ps,
+        _mm512_loadu_ps,
+        _mm512_storeu_ps,
+        _mm512_add_ps,
+        _mm512_sub_ps,
+        _mm512_mul_ps,
+        _mm512_fmadd_ps,
+        _mm512_max_ps,
+        _mm512_castps_si512,
+        _mm512_castsi512_ps,
+        _mm512_sub_epi32,
+        _mm512_add_epi32,
+        _mm512_set1_epi32,
+        _mm512_slli_epi32
+    );
+}
+
+/// `exp(−γ · max(0, ‖x_i‖² + ‖x_j‖² − 2 x_i·x_j))`.
+#[inline(always)]
+fn finish(ni: f32, nj: f32, dot: f32, neg_gamma: f32) -> f32 {
+    let dist = (-2.0f32).mul_add(dot, ni + nj);
+    let dist = if dist > 0.0 { dist } else { 0.0 };
+    exp_neg(neg_gamma * dist)
 }
 
 /// `exp(x)` for `x <= 0` in `f32`, branch-free (Cephes `expf` polynomial,
@@ -177,20 +371,24 @@ pub(crate) fn exp_neg(x: f32) -> f32 {
     const MAGIC: f32 = 12_582_912.0; // 1.5 * 2^23
     const LN2_HI: f32 = 0.693_359_4;
     const LN2_LO: f32 = -2.121_944_4e-4;
-    let x = if x < -87.0 { -87.0 } else { x };
-    let t = x * LOG2E + MAGIC;
+    let x = if x > -87.0 { x } else { -87.0 };
+    let t = x.mul_add(LOG2E, MAGIC);
     let k = t - MAGIC;
     let ki = (t.to_bits() as i32).wrapping_sub(0x4B40_0000);
-    let r = x - k * LN2_HI;
-    let r = r - k * LN2_LO;
+    let r = k.mul_add(0.0 - LN2_HI, x);
+    let r = k.mul_add(0.0 - LN2_LO, r);
     let r2 = r * r;
-    let p = 1.987_569_1e-4_f32;
-    let p = p * r + 1.398_199_9e-3;
-    let p = p * r + 8.333_452e-3;
-    let p = p * r + 4.166_579_6e-2;
-    let p = p * r + 1.666_666_5e-1;
-    let p = p * r + 0.5;
-    let e = p * r2 + r + 1.0;
+    let mut p = 1.987_569_1e-4_f32;
+    for c in [
+        1.398_199_9e-3,
+        8.333_452e-3,
+        4.166_579_6e-2,
+        1.666_666_5e-1,
+        0.5,
+    ] {
+        p = p.mul_add(r, c);
+    }
+    let e = p.mul_add(r2, r) + 1.0;
     let scale = f32::from_bits(((ki + 127) as u32) << 23);
     e * scale
 }

@@ -158,6 +158,7 @@ fn settings(p: &SvrParams) -> smo::Settings {
         shrinking: p.shrinking,
         max_iter: p.max_iter,
         path: simd::Path::detect(),
+        rows: smo::RowPolicy::from_env(),
     }
 }
 
@@ -279,6 +280,42 @@ pub fn predict(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn every_row_policy_gives_the_same_solution() {
+        let ds = synth::arm_like(900, 10, 2, 0.01);
+        let p = SvrParams::default();
+        let cache = cache::RowCache::new(kernel::KernelData::new(&ds.x, ds.d, p.gamma), 1);
+        let running = AtomicUsize::new(1);
+        let par = smo::Par {
+            running: &running,
+            threads: 1,
+        };
+        let policies = [
+            smo::RowPolicy::Cache,
+            smo::RowPolicy::Compute,
+            smo::RowPolicy::Hybrid,
+        ];
+        let outs: Vec<smo::Outcome> = policies
+            .iter()
+            .map(|&rows| {
+                smo::solve(
+                    &cache,
+                    &ds.y[1],
+                    &smo::Settings {
+                        rows,
+                        ..settings(&p)
+                    },
+                    &par,
+                )
+            })
+            .collect();
+        for o in &outs[1..] {
+            assert_eq!(o.coef, outs[0].coef);
+            assert_eq!(o.bias, outs[0].bias);
+            assert_eq!(o.iterations, outs[0].iterations);
+        }
+    }
 
     #[test]
     fn every_simd_path_gives_the_same_solution() {

@@ -39,6 +39,7 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use rayon::prelude::*;
 
 use crate::cache::{Row, RowCache};
+use crate::kernel::Cols;
 use crate::simd::{self, COMPRESS_SLACK, NONE, Path};
 
 const INF: f64 = f64::INFINITY;
@@ -93,9 +94,39 @@ struct Smo<'a> {
     /// Row `i` / row `j` in solver order (`n + COMPRESS_SLACK` long).
     bi: Vec<f32>,
     bj: Vec<f32>,
+    /// The inputs in solver order (`d × n`, feature-major) and their squared
+    /// norms, for computing the active part of a row directly in solver order.
+    xc: Vec<f32>,
+    xn: Vec<f32>,
+    rows: RowPolicy,
     cache: &'a RowCache,
     path: Path,
     par: &'a Par<'a>,
+}
+
+/// Where the active part of a row comes from while some points are shrunk
+/// (`REACH_SVR_ROWS=cache|compute|hybrid`; the rows are bit-identical either
+/// way, only the speed differs — see `docs/svr.md`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum RowPolicy {
+    /// From the shared cache (computing and caching the full row on a miss),
+    /// then compressed into solver order.
+    Cache,
+    /// Computed directly in solver order over the active points only.
+    Compute,
+    /// Cached if present, else computed over the active points only.
+    Hybrid,
+}
+
+impl RowPolicy {
+    pub(crate) fn from_env() -> RowPolicy {
+        match std::env::var("REACH_SVR_ROWS").as_deref() {
+            Ok("cache") => RowPolicy::Cache,
+            Ok("compute") => RowPolicy::Compute,
+            Ok("hybrid") => RowPolicy::Hybrid,
+            _ => RowPolicy::Cache,
+        }
+    }
 }
 
 pub(crate) struct Settings {
@@ -105,6 +136,7 @@ pub(crate) struct Settings {
     pub shrinking: bool,
     pub max_iter: usize,
     pub path: Path,
+    pub rows: RowPolicy,
 }
 
 pub(crate) fn solve(cache: &RowCache, y: &[f64], s: &Settings, par: &Par<'_>) -> Outcome {
@@ -136,6 +168,9 @@ pub(crate) fn solve(cache: &RowCache, y: &[f64], s: &Settings, par: &Par<'_>) ->
         mask: vec![0xFF; n.div_ceil(8)],
         bi: vec![0.0; n + COMPRESS_SLACK],
         bj: vec![0.0; n + COMPRESS_SLACK],
+        xc: Vec::new(),
+        xn: Vec::new(),
+        rows: s.rows,
         cache,
         path: s.path,
         par,
@@ -143,6 +178,7 @@ pub(crate) fn solve(cache: &RowCache, y: &[f64], s: &Settings, par: &Par<'_>) ->
     for k in 0..n {
         smo.set_offsets(k);
     }
+    smo.order_inputs();
     let iterations = smo.run(s.shrinking, s.max_iter);
     let bias = -smo.rho();
     let obj = smo.objective();
@@ -179,6 +215,52 @@ impl Smo<'_> {
 
     fn row(&self, pos: usize) -> Row {
         self.cache.get(self.perm[pos] as usize, false)
+    }
+
+    /// Rebuilds `xc`/`xn` for the current order.
+    fn order_inputs(&mut self) {
+        let kd = self.cache.kernel();
+        let (n, d) = (self.n, kd.d());
+        let all = kd.all();
+        self.xc.resize(n * d, 0.0);
+        self.xn.resize(n, 0.0);
+        for k in 0..d {
+            let src = &all.cols[k * n..(k + 1) * n];
+            for (dst, &p) in self.xc[k * n..(k + 1) * n].iter_mut().zip(&self.perm) {
+                *dst = src[p as usize];
+            }
+        }
+        for (dst, &p) in self.xn.iter_mut().zip(&self.perm) {
+            *dst = all.norms[p as usize];
+        }
+    }
+
+    /// The points at positions `from..` in solver order.
+    fn ordered_from(&self, from: usize) -> Cols<'_> {
+        Cols {
+            cols: &self.xc[from..],
+            stride: self.n,
+            norms: &self.xn[from..],
+        }
+    }
+
+    /// Writes the active part of the row of the point at `pos`, in solver
+    /// order, into `buf[..active]` (only while `active < n`).
+    fn active_row_into(&self, pos: usize, buf: &mut [f32]) {
+        let a = self.active;
+        let orig = self.perm[pos] as usize;
+        let cached = match self.rows {
+            RowPolicy::Cache => Some(self.cache.get(orig, false)),
+            RowPolicy::Hybrid => self.cache.lookup(orig),
+            RowPolicy::Compute => None,
+        };
+        match cached {
+            Some(r) => simd::compress(self.path, &r, &self.perm[..a], &self.mask, false, buf),
+            None => self
+                .cache
+                .kernel()
+                .row_against(orig, self.ordered_from(0), &mut buf[..a]),
+        }
     }
 
     fn alpha(&self, v: Var) -> f64 {
@@ -228,6 +310,7 @@ impl Smo<'_> {
             permute(v, &order, &from);
         }
         self.perm = order;
+        self.order_inputs();
         self.mask.fill(0);
         for (o, &a) in act.iter().enumerate() {
             if a {
@@ -284,7 +367,7 @@ impl Smo<'_> {
 
     /// WSS2. `up` is the arg-max over `I_up` if already known. On success the
     /// active part of row `i` in solver order is in `self.bi` (when `active < n`).
-    fn select(&mut self, up: Option<(f64, usize, f64)>) -> Option<(Var, Var, Row)> {
+    fn select(&mut self, up: Option<(f64, usize, f64)>) -> Option<(Var, Var, Option<Row>)> {
         let (a, n) = (self.active, self.n);
         let (gmax, ip, gmax2) =
             up.unwrap_or_else(|| simd::scan(&self.f[..a], &self.uoff[..a], &self.loff[..a]));
@@ -295,19 +378,15 @@ impl Smo<'_> {
             pos: ip,
             sign: if self.an[ip] > 0.0 { -1.0 } else { 1.0 },
         };
-        let ki = self.row(ip);
-        let kis: &[f32] = if a == n {
-            &ki[..]
-        } else {
-            simd::compress(
-                self.path,
-                &ki,
-                &self.perm[..a],
-                &self.mask,
-                false,
-                &mut self.bi,
-            );
-            &self.bi[..a]
+        let ki = if a == n { Some(self.row(ip)) } else { None };
+        let kis: &[f32] = match &ki {
+            Some(r) => &r[..],
+            None => {
+                let mut buf = std::mem::take(&mut self.bi);
+                self.active_row_into(ip, &mut buf);
+                self.bi = buf;
+                &self.bi[..a]
+            }
         };
         let jp = simd::select_low(self.path, &self.f[..a], &self.loff[..a], kis, gmax);
         if gmax + gmax2 < self.tol || jp == NONE {
@@ -321,14 +400,20 @@ impl Smo<'_> {
     }
 
     /// LIBSVM's two-variable update; returns the next arg-max over `I_up`.
-    fn update(&mut self, (i, j, ki): (Var, Var, Row)) -> (f64, usize, f64) {
+    fn update(&mut self, (i, j, ki): (Var, Var, Option<Row>)) -> (f64, usize, f64) {
         let c = self.c;
-        let kj = if j.pos == i.pos {
-            ki.clone()
-        } else {
-            self.row(j.pos)
+        let same = j.pos == i.pos;
+        let kj = match &ki {
+            Some(r) if same => Some(r.clone()),
+            Some(_) => Some(self.row(j.pos)),
+            None => None,
         };
-        let qij = i.sign * j.sign * ki[self.perm[j.pos] as usize] as f64;
+        let qij = i.sign
+            * j.sign
+            * match &ki {
+                Some(r) => r[j.pos],
+                None => self.bi[j.pos],
+            } as f64;
         let gi = i.sign * self.f[i.pos] + self.eps;
         let gj = j.sign * self.f[j.pos] + self.eps;
         let old_ai = self.alpha(i);
@@ -399,23 +484,15 @@ impl Smo<'_> {
         let di = i.sign * (ai - old_ai);
         let dj = j.sign * (aj - old_aj);
         let (a, n) = (self.active, self.n);
-        let same = i.pos == j.pos;
         if a < n && !same {
-            simd::compress(
-                self.path,
-                &kj,
-                &self.perm[..a],
-                &self.mask,
-                false,
-                &mut self.bj,
-            );
+            let mut buf = std::mem::take(&mut self.bj);
+            self.active_row_into(j.pos, &mut buf);
+            self.bj = buf;
         }
-        let (kis, kjs): (&[f32], &[f32]) = if a == n {
-            (&ki[..], &kj[..])
-        } else if same {
-            (&self.bi[..a], &self.bi[..a])
-        } else {
-            (&self.bi[..a], &self.bj[..a])
+        let (kis, kjs): (&[f32], &[f32]) = match (&ki, &kj) {
+            (Some(ri), Some(rj)) => (&ri[..], &rj[..]),
+            _ if same => (&self.bi[..a], &self.bi[..a]),
+            _ => (&self.bi[..a], &self.bj[..a]),
         };
         let up = simd::update_scan(
             self.path,
@@ -433,19 +510,23 @@ impl Smo<'_> {
         ] {
             if was != now {
                 let s = if now { c } else { -c };
-                if a == n {
-                    simd::axpy(&mut self.fbar, row, s * v.sign);
-                } else {
-                    let buf = if use_j { &mut self.bj } else { &mut self.bi };
-                    simd::compress(
-                        self.path,
-                        row,
-                        &self.perm[a..],
-                        &self.mask,
-                        true,
-                        &mut buf[a..],
-                    );
-                    simd::axpy(&mut self.fbar, &buf[..n], s * v.sign);
+                match row {
+                    Some(r) => simd::axpy(&mut self.fbar, r, s * v.sign),
+                    None => {
+                        // Complete the row over the shrunk points, in solver order.
+                        let mut buf =
+                            std::mem::take(if use_j { &mut self.bj } else { &mut self.bi });
+                        let orig = self.perm[v.pos] as usize;
+                        self.cache
+                            .kernel()
+                            .row_against(orig, self.ordered_from(a), &mut buf[a..n]);
+                        simd::axpy(&mut self.fbar, &buf[..n], s * v.sign);
+                        if use_j {
+                            self.bj = buf;
+                        } else {
+                            self.bi = buf;
+                        }
+                    }
                 }
             }
         }

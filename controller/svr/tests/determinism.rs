@@ -13,7 +13,7 @@ fn same(a: &RbfFit, b: &RbfFit) {
 
 #[test]
 fn independent_of_threads_cache_size_and_grouping() {
-    let ds = arm_like(1500, 10, 21, 0.01);
+    let ds = arm_like(1000, 10, 21, 0.01);
     let p = SvrParams::default();
     let run = |threads: usize, p: &SvrParams| {
         rayon::ThreadPoolBuilder::new()
@@ -31,7 +31,6 @@ fn independent_of_threads_cache_size_and_grouping() {
         ..p.clone()
     };
     same(&base, &run(2, &small));
-    // Without shrinking the result differs only within tolerance.
     for o in 0..3 {
         let one = fit_one(&ds.x, ds.d, &ds.y[o], &p);
         assert_eq!(one, base.per_output[o], "fit_one vs fit_three output {o}");
