@@ -10,6 +10,7 @@ use std::process::ExitCode;
 use clap::Parser;
 use reach_ipc::wait::WaitMode;
 
+mod hdr;
 mod hold;
 mod period;
 mod writer;
@@ -36,6 +37,12 @@ pub struct Args {
     /// per-move metrics and latency percentiles.
     #[arg(long, value_name = "FILE")]
     pub summary: Option<PathBuf>,
+
+    /// Record per-sample HDR histograms (wake-up lateness, period jitter, round trip, uplink,
+    /// downlink, the controller's inference, EBP and their sum, all ns) and write them to
+    /// DIR/NAME.hdr (HdrHistogram V2) at exit. Used by `reach-bench latency`.
+    #[arg(long, value_name = "DIR")]
+    pub hist_dir: Option<PathBuf>,
 
     /// Standard deviation of Gaussian noise on the measured tip acceleration, m/s² (the
     /// accelerometer the controller's adaptation uses). Same meaning as in `simulate`.

@@ -32,6 +32,7 @@ use reach_shared::runner::{PlantOptions, Runner};
 use reach_shared::scenario::Scenario;
 
 use crate::Args;
+use crate::hdr::Hdr;
 use crate::hold::{self, Brake};
 use crate::writer::{self, QUEUE_CAPACITY};
 
@@ -204,6 +205,7 @@ pub fn run(a: &Args) -> Result<(), (u8, String)> {
                 kd: a.brake_kd,
             },
             c: Counts::default(),
+            hdr: a.hist_dir.as_ref().map(|_| Box::new(Hdr::new(period_ns))),
             t: Timing {
                 round_trip: Histogram::new(),
                 uplink: Histogram::new(),
@@ -219,6 +221,9 @@ pub fn run(a: &Args) -> Result<(), (u8, String)> {
         let report = writer
             .join()
             .map_err(|_| (1, "the log writer panicked".to_string()))?;
+        if let (Some(dir), Some(h)) = (&a.hist_dir, &lp.hdr) {
+            h.write(dir).map_err(|e| (1, e))?;
+        }
         Ok::<_, (u8, String)>((stop, lp.c, lp.t, report, granted, wall_s, lp.runner))
     });
     let (stop, c, t, report, granted, wall_s, runner) = result?;
@@ -242,6 +247,8 @@ struct Loop<'a, 'q> {
     deadline_ns: u64,
     brake: Brake,
     c: Counts,
+    /// Per-sample HDR histograms (`--hist-dir`).
+    hdr: Option<Box<Hdr>>,
     t: Timing,
 }
 
@@ -353,6 +360,9 @@ impl Loop<'_, '_> {
             }
             let woke = now_ns();
             self.t.wake.record(woke.saturating_sub(tk));
+            if let Some(h) = &mut self.hdr {
+                h.wake(tk, woke);
+            }
             if woke > tk + p {
                 self.c.overruns += 1;
             }
@@ -374,6 +384,9 @@ impl Loop<'_, '_> {
                     self.t.uplink.record(t.recv_ns.saturating_sub(s.send_ns));
                     self.t.downlink.record(now.saturating_sub(t.send_ns));
                     self.t.infer.record(t.infer_ns as u64);
+                    if let Some(h) = &mut self.hdr {
+                        h.answered(s.send_ns, now, &t);
+                    }
                     silent = 0;
                     if q_hold.take().is_some() {
                         tracing::warn!(
