@@ -1,12 +1,20 @@
 //! The RBF network of SPEC §3 (eq. 9) and its on-line EBP update (SPEC §4, eqs. 10–14).
 //!
-//!     f(x) = Σ_i w_i exp(−γ ‖x − c_i‖²) + b
+//! ```text
+//! f(x) = Σ_i w_i exp(−γ ‖x − c_i‖²) + b
+//! ```
 //!
 //! on normalised data: x_n = (x − input_mean) / input_scale, τ = output_mean + output_scale ⊙ f(x_n).
 //!
 //! Layout: centers and weights are stored dimension-major (structure of arrays, `centers[d * n + i]`)
 //! so that the per-center loops run over contiguous memory and vectorise. All buffers are sized
 //! when the network is built; `predict` and `ebp_step` allocate nothing.
+//!
+//! Kernels: `forward_normalised` and `ebp_step` run fused, blocked loops vectorised for the CPU
+//! (AVX-512 or AVX2+FMA chosen at run time, else portable), with exactly rounded FMAs and fixed
+//! 8-lane reductions, so every variant gives the same bits; `forward_plain` and
+//! `ebp_step_plain` are the first versions, kept as the benchmark baseline
+//! (`cargo bench -p reach-shared --bench rbf`, docs/bench.md).
 
 use alloc::vec;
 use alloc::vec::Vec;
@@ -16,8 +24,24 @@ pub const DIM: usize = 10;
 /// Output dimension: τ (3).
 pub const OUT: usize = 3;
 
+/// Fused multiply-add, exactly rounded on every platform: the FMA instruction where the kernels
+/// are compiled for it, else the (correctly rounded) library `fma`. So the kernels below give the
+/// same bits with or without hardware FMA, with or without std.
+#[inline(always)]
+fn fma(a: f64, b: f64, c: f64) -> f64 {
+    #[cfg(feature = "std")]
+    {
+        a.mul_add(b, c)
+    }
+    #[cfg(not(feature = "std"))]
+    {
+        libm::fma(a, b, c)
+    }
+}
+
 /// exp(x) for x ≤ 0, vectorisable: x = k ln 2 + r with |r| ≤ ln2/2, a degree-11 Taylor polynomial
-/// for e^r (relative error below 1e-14), and 2^k built from the exponent bits. Arguments below
+/// for e^r (relative error below 1e-14) in FMA Horner form, and 2^k built from the exponent bits
+/// with integer operations only (no float→int conversion, so AVX2 vectorises it). Arguments below
 /// −700 return exp(−700) ≈ 1e-304 (zero for every purpose here). Written by hand because no crate
 /// offers a branch-free f64 exp that the compiler vectorises inside our loop.
 #[inline(always)]
@@ -26,6 +50,37 @@ pub fn exp_neg(x: f64) -> f64 {
     const LN2_HI: f64 = 6.931_471_803_691_238e-1;
     const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
     // 1.5 · 2^52: adding it rounds to the nearest integer in the low mantissa bits.
+    const SHIFTER: f64 = 6_755_399_441_055_744.0;
+    let x = x.clamp(-700.0, 0.0);
+    let t = fma(x, LOG2E, SHIFTER);
+    let kf = t - SHIFTER;
+    // k = round(x log2 e) as an integer: the low mantissa bits of t (two's complement).
+    let k = t.to_bits().wrapping_sub(SHIFTER.to_bits());
+    let r = fma(-kf, LN2_HI, x);
+    let r = fma(-kf, LN2_LO, r);
+    let mut p = 1.0 / 39_916_800.0;
+    p = fma(p, r, 1.0 / 3_628_800.0);
+    p = fma(p, r, 1.0 / 362_880.0);
+    p = fma(p, r, 1.0 / 40_320.0);
+    p = fma(p, r, 1.0 / 5_040.0);
+    p = fma(p, r, 1.0 / 720.0);
+    p = fma(p, r, 1.0 / 120.0);
+    p = fma(p, r, 1.0 / 24.0);
+    p = fma(p, r, 1.0 / 6.0);
+    p = fma(p, r, 0.5);
+    p = fma(p, r, 1.0);
+    p = fma(p, r, 1.0);
+    let scale = f64::from_bits(k.wrapping_add(1023) << 52);
+    p * scale
+}
+
+/// The plain exp of the first version (no FMA, float→int conversion), kept for
+/// [`RbfNetwork::forward_plain`], the baseline of the kernel benchmarks.
+#[inline(always)]
+fn exp_neg_plain(x: f64) -> f64 {
+    const LOG2E: f64 = core::f64::consts::LOG2_E;
+    const LN2_HI: f64 = 6.931_471_803_691_238e-1;
+    const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
     const SHIFTER: f64 = 6_755_399_441_055_744.0;
     let x = x.clamp(-700.0, 0.0);
     let kf = (x * LOG2E + SHIFTER) - SHIFTER;
@@ -45,6 +100,316 @@ pub fn exp_neg(x: f64) -> f64 {
     let bits = ((kf as i64 + 1023) as u64) << 52;
     p * f64::from_bits(bits)
 }
+
+/// The fused kernels: blocks of [`LANES`] centers, distance + exp + output in one pass, written
+/// as fixed-width lane loops the compiler vectorises, compiled once per instruction set
+/// (AVX-512, AVX2+FMA, portable) and chosen at run time. Every lane does the same exactly-rounded
+/// operations in the same order and the reductions always run over [`LANES`] partial sums in a
+/// fixed tree, so all variants give the same bits.
+mod kernel {
+    use super::{DIM, OUT, exp_neg, fma};
+
+    /// Centers per block (and partial sums per reduction).
+    pub const LANES: usize = 8;
+
+    /// Pairwise sum of the partial sums, in a fixed order.
+    #[inline(always)]
+    fn tree(a: &[f64; LANES]) -> f64 {
+        let mut v = *a;
+        let mut w = LANES;
+        while w > 1 {
+            w /= 2;
+            for i in 0..w {
+                v[i] = v[2 * i] + v[2 * i + 1];
+            }
+        }
+        v[0]
+    }
+
+    const _: () = assert!(DIM.is_multiple_of(2));
+
+    /// Centers i0 .. i0+W of the forward pass; partial sums into lanes lane0 .. lane0+W.
+    #[inline(always)]
+    #[allow(clippy::needless_range_loop, clippy::too_many_arguments)]
+    fn forward_block<const W: usize>(
+        i0: usize,
+        lane0: usize,
+        n: usize,
+        centers: &[f64],
+        weights: &[f64],
+        gamma: f64,
+        xn: &[f64; DIM],
+        dist: &mut [f64],
+        phi: &mut [f64],
+        acc: &mut [[f64; LANES]; OUT],
+    ) {
+        // Squared distance in two chains (even and odd dimensions), for latency.
+        let (mut a, mut b) = ([0.0f64; W], [0.0f64; W]);
+        for d in (0..DIM).step_by(2) {
+            let ce = &centers[d * n + i0..d * n + i0 + W];
+            let co = &centers[(d + 1) * n + i0..(d + 1) * n + i0 + W];
+            for l in 0..W {
+                let u = xn[d] - ce[l];
+                a[l] = fma(u, u, a[l]);
+                let v = xn[d + 1] - co[l];
+                b[l] = fma(v, v, b[l]);
+            }
+        }
+        let mut r2 = [0.0f64; W];
+        let mut p = [0.0f64; W];
+        for l in 0..W {
+            r2[l] = a[l] + b[l];
+            p[l] = exp_neg(-gamma * r2[l]);
+        }
+        dist[i0..i0 + W].copy_from_slice(&r2);
+        phi[i0..i0 + W].copy_from_slice(&p);
+        for o in 0..OUT {
+            let w = &weights[o * n + i0..o * n + i0 + W];
+            for l in 0..W {
+                acc[o][lane0 + l] = fma(w[l], p[l], acc[o][lane0 + l]);
+            }
+        }
+    }
+
+    /// f(x) − b on normalised `xn`; fills `dist` and `phi`. `centers` is `[DIM][n]`, `weights`
+    /// `[OUT][n]`.
+    #[inline(always)]
+    pub fn forward(
+        n: usize,
+        centers: &[f64],
+        weights: &[f64],
+        gamma: f64,
+        xn: &[f64; DIM],
+        dist: &mut [f64],
+        phi: &mut [f64],
+    ) -> [f64; OUT] {
+        let centers = &centers[..DIM * n];
+        let weights = &weights[..OUT * n];
+        let (dist, phi) = (&mut dist[..n], &mut phi[..n]);
+        let mut acc = [[0.0f64; LANES]; OUT];
+        let full = n / LANES * LANES;
+        for i0 in (0..full).step_by(LANES) {
+            forward_block::<LANES>(i0, 0, n, centers, weights, gamma, xn, dist, phi, &mut acc);
+        }
+        for i in full..n {
+            forward_block::<1>(
+                i,
+                i - full,
+                n,
+                centers,
+                weights,
+                gamma,
+                xn,
+                dist,
+                phi,
+                &mut acc,
+            );
+        }
+        core::array::from_fn(|o| tree(&acc[o]))
+    }
+
+    /// The per-call constants of [`update`].
+    #[derive(Clone, Copy)]
+    pub struct Step {
+        pub xn: [f64; DIM],
+        pub e: [f64; OUT],
+        /// η_c · 2γ
+        pub wc: f64,
+        /// η_w
+        pub we: f64,
+        pub lim: f64,
+    }
+
+    /// Centers i0 .. i0+W of the update; γ-gradient partial sums into lanes lane0 .. lane0+W.
+    #[inline(always)]
+    #[allow(clippy::needless_range_loop, clippy::too_many_arguments)]
+    fn update_block<const W: usize>(
+        i0: usize,
+        lane0: usize,
+        c: &mut [&mut [f64]; DIM],
+        w: &mut [&mut [f64]; OUT],
+        dist: &[f64],
+        phi: &[f64],
+        st: &Step,
+        gg: &mut [f64; LANES],
+    ) {
+        let lim = st.lim;
+        let (dist, phi) = (&dist[i0..i0 + W], &phi[i0..i0 + W]);
+        let mut step = [0.0f64; W];
+        {
+            let (w0, w1, w2) = (&w[0][i0..i0 + W], &w[1][i0..i0 + W], &w[2][i0..i0 + W]);
+            for l in 0..W {
+                let we_i = fma(w2[l], st.e[2], fma(w1[l], st.e[1], w0[l] * st.e[0]));
+                let s = we_i * phi[l];
+                gg[lane0 + l] = fma(s, dist[l], gg[lane0 + l]);
+                step[l] = (st.wc * s).clamp(-lim, lim);
+            }
+        }
+        for d in 0..DIM {
+            let cd = &mut c[d][i0..i0 + W];
+            let xd = st.xn[d];
+            for l in 0..W {
+                let ci = cd[l];
+                let nc = ci + (step[l] * (xd - ci)).clamp(-lim, lim);
+                cd[l] = if step[l] != 0.0 { nc } else { ci };
+            }
+        }
+        for o in 0..OUT {
+            let wee = st.we * st.e[o];
+            let wo = &mut w[o][i0..i0 + W];
+            for l in 0..W {
+                wo[l] += (wee * phi[l]).clamp(-lim, lim);
+            }
+        }
+    }
+
+    /// The EBP parameter update of one step (after [`forward`] left `dist` and `phi`): weights
+    /// and centers in place (γ gradient and center steps from the weights before the step);
+    /// returns Σ_i (Σ_o w_oi e_o) φ_i ‖x − c_i‖².
+    #[inline(always)]
+    pub fn update(
+        n: usize,
+        centers: &mut [f64],
+        weights: &mut [f64],
+        dist: &[f64],
+        phi: &[f64],
+        st: &Step,
+    ) -> f64 {
+        if n == 0 {
+            return 0.0;
+        }
+        let mut cs = centers[..DIM * n].chunks_exact_mut(n);
+        let mut c: [&mut [f64]; DIM] = core::array::from_fn(|_| cs.next().expect("DIM rows"));
+        let mut ws = weights[..OUT * n].chunks_exact_mut(n);
+        let mut w: [&mut [f64]; OUT] = core::array::from_fn(|_| ws.next().expect("OUT rows"));
+        let mut gg = [0.0f64; LANES];
+        let full = n / LANES * LANES;
+        for i0 in (0..full).step_by(LANES) {
+            update_block::<LANES>(i0, 0, &mut c, &mut w, dist, phi, st, &mut gg);
+        }
+        for i in full..n {
+            update_block::<1>(i, i - full, &mut c, &mut w, dist, phi, st, &mut gg);
+        }
+        tree(&gg)
+    }
+
+    /// Instruction-set variants, chosen once per call by the cached CPU feature test.
+    #[cfg(all(feature = "std", target_arch = "x86_64"))]
+    mod x86 {
+        use super::*;
+
+        #[target_feature(enable = "avx512f")]
+        pub fn forward_avx512(
+            n: usize,
+            c: &[f64],
+            w: &[f64],
+            g: f64,
+            xn: &[f64; DIM],
+            dist: &mut [f64],
+            phi: &mut [f64],
+        ) -> [f64; OUT] {
+            forward(n, c, w, g, xn, dist, phi)
+        }
+
+        #[target_feature(enable = "avx2,fma")]
+        pub fn forward_avx2(
+            n: usize,
+            c: &[f64],
+            w: &[f64],
+            g: f64,
+            xn: &[f64; DIM],
+            dist: &mut [f64],
+            phi: &mut [f64],
+        ) -> [f64; OUT] {
+            forward(n, c, w, g, xn, dist, phi)
+        }
+
+        #[target_feature(enable = "avx512f")]
+        pub fn update_avx512(
+            n: usize,
+            c: &mut [f64],
+            w: &mut [f64],
+            dist: &[f64],
+            phi: &[f64],
+            st: &Step,
+        ) -> f64 {
+            update(n, c, w, dist, phi, st)
+        }
+
+        #[target_feature(enable = "avx2,fma")]
+        pub fn update_avx2(
+            n: usize,
+            c: &mut [f64],
+            w: &mut [f64],
+            dist: &[f64],
+            phi: &[f64],
+            st: &Step,
+        ) -> f64 {
+            update(n, c, w, dist, phi, st)
+        }
+    }
+
+    /// Which variant runs on this machine: "avx512", "avx2+fma" or "portable".
+    pub fn variant() -> &'static str {
+        #[cfg(all(feature = "std", target_arch = "x86_64"))]
+        {
+            if std::is_x86_feature_detected!("avx512f") {
+                return "avx512";
+            }
+            if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+                return "avx2+fma";
+            }
+        }
+        "portable"
+    }
+
+    pub fn forward_dispatch(
+        n: usize,
+        c: &[f64],
+        w: &[f64],
+        g: f64,
+        xn: &[f64; DIM],
+        dist: &mut [f64],
+        phi: &mut [f64],
+    ) -> [f64; OUT] {
+        #[cfg(all(feature = "std", target_arch = "x86_64"))]
+        {
+            if std::is_x86_feature_detected!("avx512f") {
+                // SAFETY: the CPU supports AVX-512F (checked just above).
+                return unsafe { x86::forward_avx512(n, c, w, g, xn, dist, phi) };
+            }
+            if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+                // SAFETY: the CPU supports AVX2 and FMA (checked just above).
+                return unsafe { x86::forward_avx2(n, c, w, g, xn, dist, phi) };
+            }
+        }
+        forward(n, c, w, g, xn, dist, phi)
+    }
+
+    pub fn update_dispatch(
+        n: usize,
+        c: &mut [f64],
+        w: &mut [f64],
+        dist: &[f64],
+        phi: &[f64],
+        st: &Step,
+    ) -> f64 {
+        #[cfg(all(feature = "std", target_arch = "x86_64"))]
+        {
+            if std::is_x86_feature_detected!("avx512f") {
+                // SAFETY: the CPU supports AVX-512F (checked just above).
+                return unsafe { x86::update_avx512(n, c, w, dist, phi, st) };
+            }
+            if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+                // SAFETY: the CPU supports AVX2 and FMA (checked just above).
+                return unsafe { x86::update_avx2(n, c, w, dist, phi, st) };
+            }
+        }
+        update(n, c, w, dist, phi, st)
+    }
+}
+
+pub use kernel::variant as kernel_variant;
 
 /// Learning rates of the EBP update, per parameter group, on normalised data.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -214,7 +579,25 @@ impl RbfNetwork {
     }
 
     /// The forward pass on normalised input; leaves ‖x − c_i‖² and φ_i in the scratch buffers.
+    /// One fused pass over the centers in blocks (see `kernel`), vectorised for the CPU it runs
+    /// on; the same bits on every CPU.
     pub fn forward_normalised(&mut self, xn: &[f64; DIM]) -> [f64; OUT] {
+        let f = kernel::forward_dispatch(
+            self.n,
+            &self.centers,
+            &self.weights,
+            self.gamma,
+            xn,
+            &mut self.dist,
+            &mut self.phi,
+        );
+        core::array::from_fn(|o| self.bias[o] + f[o])
+    }
+
+    /// The first, plain forward pass (three passes over N: distances, exp, outputs; no FMA), kept
+    /// as the baseline of the kernel benchmarks (`cargo bench -p reach-shared --bench rbf`). Not
+    /// bit-identical to [`RbfNetwork::forward_normalised`] (other rounding and summation order).
+    pub fn forward_plain(&mut self, xn: &[f64; DIM]) -> [f64; OUT] {
         let n = self.n;
         let dist = &mut self.dist[..n];
         dist.fill(0.0);
@@ -228,7 +611,7 @@ impl RbfNetwork {
         let g = self.gamma;
         let phi = &mut self.phi[..n];
         for (p, &r2) in phi.iter_mut().zip(dist.iter()) {
-            *p = exp_neg(-g * r2);
+            *p = exp_neg_plain(-g * r2);
         }
         let mut out = self.bias;
         for (o, out_o) in out.iter_mut().enumerate() {
@@ -269,6 +652,49 @@ impl RbfNetwork {
         let xn = self.normalise_input(x);
         let yn = self.normalise_output(y);
         let f = self.forward_normalised(&xn);
+        let mut e = [0.0; OUT];
+        for o in 0..OUT {
+            e[o] = yn[o] - f[o];
+        }
+        if !(e.iter().all(|v| v.is_finite()) && xn.iter().all(|v| v.is_finite())) {
+            return Err(EbpError::NotFinite);
+        }
+        let lim = rates.max_step;
+        let g = self.gamma;
+        // γ gradient and center updates use the weights before this step's change.
+        let gamma_grad = kernel::update_dispatch(
+            self.n,
+            &mut self.centers,
+            &mut self.weights,
+            &self.dist,
+            &self.phi,
+            &kernel::Step {
+                xn,
+                e,
+                wc: rates.centers * 2.0 * g,
+                we: rates.weights,
+                lim,
+            },
+        );
+        for (b, &eo) in self.bias.iter_mut().zip(&e) {
+            *b += (rates.bias * eo).clamp(-lim, lim);
+        }
+        let dg = (rates.gamma * gamma_grad).clamp(-lim * g, lim * g);
+        self.gamma = (g - dg).max(1e-6);
+        Ok(e)
+    }
+
+    /// [`RbfNetwork::ebp_step`] as first written (on [`RbfNetwork::forward_plain`], one center
+    /// after the other), kept as the baseline of the kernel benchmarks.
+    pub fn ebp_step_plain(
+        &mut self,
+        x: &[f64; DIM],
+        y: &[f64; OUT],
+        rates: &EbpRates,
+    ) -> Result<[f64; OUT], EbpError> {
+        let xn = self.normalise_input(x);
+        let yn = self.normalise_output(y);
+        let f = self.forward_plain(&xn);
         let mut e = [0.0; OUT];
         for o in 0..OUT {
             e[o] = yn[o] - f[o];
@@ -319,14 +745,111 @@ impl RbfNetwork {
             && self.centers.iter().all(|v| v.is_finite())
     }
 
-    /// Multiply–add count of one forward pass (for the benchmarks' FLOP figures).
+    /// Floating-point operations of one forward pass (an FMA counts 2; clamps and comparisons
+    /// are not counted), for the benchmarks' FLOP figures.
     pub fn forward_flops(&self) -> u64 {
-        // distance: 3 per center and dimension; exp: ~25; output: 2 per center and output.
-        (self.n as u64) * (3 * DIM as u64 + 25 + 2 * OUT as u64)
+        // Per center: distance 3 per dimension (sub, mul, add); −γ r² 1; exp 32 (range
+        // reduction 7, Horner 12 FMAs, scale 1); output 2 per output.
+        (self.n as u64) * (3 * DIM as u64 + 1 + 32 + 2 * OUT as u64)
     }
 
     /// FLOPs of one EBP step: a forward pass plus the updates.
     pub fn ebp_flops(&self) -> u64 {
-        self.forward_flops() + (self.n as u64) * (6 + 4 * DIM as u64 + 3 * 3 + 2)
+        // Per center: Σ_o w_o e_o 5, s 1, γ gradient 2, center step 1, centers 3 per dimension
+        // (sub, mul, add), weights 2 per output (mul, add; w·e_o hoisted).
+        self.forward_flops() + (self.n as u64) * (5 + 1 + 2 + 1 + 3 * DIM as u64 + 2 * OUT as u64)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A seeded synthetic network (no rand dependency in the no_std core).
+    fn net(n: usize, seed: u64) -> RbfNetwork {
+        let mut x = seed;
+        let mut rnd = move || {
+            x = x
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1_442_695_040_888_963_407);
+            ((x >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
+        };
+        RbfNetwork::new(&RbfParams {
+            centers: (0..n * DIM).map(|_| 2.0 * rnd()).collect(),
+            weights: (0..n * OUT).map(|_| rnd()).collect(),
+            bias: [0.1, -0.2, 0.3],
+            gamma: 0.1,
+            input_mean: [0.0; DIM],
+            input_scale: [1.0; DIM],
+            output_mean: [0.0; OUT],
+            output_scale: [1.0; OUT],
+        })
+    }
+
+    #[test]
+    fn exp_neg_is_accurate() {
+        assert_eq!(exp_neg(0.0), 1.0);
+        let mut x = 0.0;
+        while x > -700.0 {
+            let (a, b) = (exp_neg(x), libm::exp(x));
+            assert!(((a - b) / b).abs() < 1e-14, "x {x}: {a} vs {b}");
+            x -= 0.0137;
+        }
+        assert!(exp_neg(-1e6) < 1e-300 && exp_neg(-1e6) >= 0.0);
+    }
+
+    #[test]
+    fn fused_forward_and_ebp_match_the_plain_ones() {
+        for n in [0usize, 1, 7, 8, 9, 63, 1000, 1003] {
+            let (mut a, mut b) = (net(n, 7), net(n, 7));
+            let rates = EbpRates::uniform(1e-3);
+            for k in 0..20 {
+                let x: [f64; DIM] = core::array::from_fn(|d| ((k * 7 + d) as f64 * 0.37).sin());
+                let y = [0.5, -0.25, 0.125];
+                let (fa, fb) = (a.forward_normalised(&x), b.forward_plain(&x));
+                for o in 0..OUT {
+                    assert!(
+                        (fa[o] - fb[o]).abs() <= 1e-12 * (1.0 + fb[o].abs()),
+                        "n {n}: {fa:?} {fb:?}"
+                    );
+                }
+                let ea = a.ebp_step(&x, &y, &rates).unwrap();
+                let eb = b.ebp_step_plain(&x, &y, &rates).unwrap();
+                for o in 0..OUT {
+                    assert!(
+                        (ea[o] - eb[o]).abs() <= 1e-10,
+                        "n {n} step {k}: {ea:?} {eb:?}"
+                    );
+                }
+            }
+            let (pa, pb) = (a.params(), b.params());
+            let close = |u: &[f64], v: &[f64]| u.iter().zip(v).all(|(p, q)| (p - q).abs() <= 1e-10);
+            assert!(
+                close(&pa.centers, &pb.centers) && close(&pa.weights, &pb.weights),
+                "n {n}"
+            );
+            assert!((pa.gamma - pb.gamma).abs() <= 1e-12);
+        }
+    }
+
+    #[test]
+    fn fused_kernels_are_deterministic_and_match_the_portable_variant() {
+        let n = 1003;
+        let (mut a, mut b) = (net(n, 3), net(n, 3));
+        let x: [f64; DIM] = core::array::from_fn(|d| d as f64 * 0.1 - 0.4);
+        // The portable kernel (no target features) against whatever the dispatch picked.
+        let fa = a.forward_normalised(&x);
+        let (mut dist, mut phi) = (vec![0.0; n], vec![0.0; n]);
+        let fp = kernel::forward(n, &b.centers, &b.weights, b.gamma, &x, &mut dist, &mut phi);
+        for o in 0..OUT {
+            assert_eq!(fa[o].to_bits(), (b.bias[o] + fp[o]).to_bits());
+        }
+        assert_eq!(a.phi, phi);
+        let rates = EbpRates::uniform(1e-3);
+        for _ in 0..5 {
+            a.ebp_step(&x, &[0.1, 0.2, 0.3], &rates).unwrap();
+            b.ebp_step(&x, &[0.1, 0.2, 0.3], &rates).unwrap();
+        }
+        assert_eq!(a.params(), b.params());
     }
 }
