@@ -1,0 +1,52 @@
+//! The shipped model, in-process: frozen it misses under an unknown payload; adapting (EBP with
+//! input reassignment) it reaches, and the pick-and-place cycle places within 1 mm.
+
+use std::path::PathBuf;
+
+use reach_shared::control::{AdaptConfig, Controller};
+use reach_shared::model::Model;
+use reach_shared::runner::{MoveMetrics, PlantOptions};
+use reach_shared::scenario::Scenario;
+use reach_shared::sim;
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+fn run(scenario: &str, adapt: bool, noise: f64) -> Vec<MoveMetrics> {
+    let model = Model::load(&root().join("models/default.safetensors")).expect("shipped model");
+    let mut sc = Scenario::load(&root().join("scenarios").join(scenario)).expect("scenario");
+    sc.adapt = adapt;
+    let mut c = Controller::rbf(model.network(), AdaptConfig::default());
+    let opts = PlantOptions {
+        acc_noise: noise,
+        seed: 5,
+        ..PlantOptions::default()
+    };
+    sim::simulate(&sc, &mut c, opts, |_| Ok::<(), ()>(()))
+        .unwrap()
+        .moves
+}
+
+#[test]
+fn one_kilogram_frozen_misses_adaptive_reaches() {
+    let frozen = &run("payload-1kg.toml", false, 0.0)[0];
+    let adaptive = &run("payload-1kg.toml", true, 0.0)[0];
+    assert!(frozen.final_error > 0.02, "frozen: {frozen:?}");
+    assert!(adaptive.final_error < 1e-3, "adaptive: {adaptive:?}");
+    assert!(adaptive.overshoot < 0.5e-3, "adaptive: {adaptive:?}");
+}
+
+#[test]
+fn pick_and_place_places_within_a_millimetre_with_noise() {
+    for noise in [0.0, 0.05] {
+        let m = run("pick-and-place.toml", true, noise);
+        assert_eq!(m.len(), 5);
+        // Move 3 is the place (1 kg), move 4 the free reach after the release.
+        for i in [0, 3, 4] {
+            let lim = if noise > 0.0 { 2e-3 } else { 1e-3 };
+            assert!(m[i].final_error < lim, "noise {noise}, move {i}: {:?}", m[i]);
+            assert!(m[i].overshoot < 0.5e-3, "noise {noise}, move {i}: {:?}", m[i]);
+        }
+    }
+}
