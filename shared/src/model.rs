@@ -187,40 +187,60 @@ impl Model {
     }
 
     /// Serialises to safetensors bytes. `metadata` gains `format` and `format_version`.
+    ///
+    /// Written here rather than with `safetensors::serialize`, which emits the metadata map in
+    /// `HashMap` order (random per process): this writer sorts the metadata keys and lays the
+    /// tensors out in a fixed order, so the same model gives the same bytes every time (the
+    /// shipped model is rebuilt bit for bit). The result is read back by the safetensors crate.
     pub fn to_bytes(&self) -> Vec<u8> {
         let p = &self.params;
-        let bytes = |v: &[f64]| -> Vec<u8> { v.iter().flat_map(|x| x.to_le_bytes()).collect() };
-        let data: Vec<(&str, Vec<usize>, Vec<u8>)> = vec![
-            (
-                "centers",
-                vec![p.centers.len() / DIM, DIM],
-                bytes(&p.centers),
-            ),
-            (
-                "weights",
-                vec![p.weights.len() / OUT, OUT],
-                bytes(&p.weights),
-            ),
-            ("bias", vec![OUT], bytes(&p.bias)),
-            ("gamma", vec![1], bytes(&[p.gamma])),
-            ("input_mean", vec![DIM], bytes(&p.input_mean)),
-            ("input_scale", vec![DIM], bytes(&p.input_scale)),
-            ("output_mean", vec![OUT], bytes(&p.output_mean)),
-            ("output_scale", vec![OUT], bytes(&p.output_scale)),
+        let tensors: [(&str, Vec<usize>, &[f64]); 8] = [
+            ("centers", vec![p.centers.len() / DIM, DIM], &p.centers),
+            ("weights", vec![p.weights.len() / OUT, OUT], &p.weights),
+            ("bias", vec![OUT], &p.bias),
+            ("gamma", vec![1], std::slice::from_ref(&p.gamma)),
+            ("input_mean", vec![DIM], &p.input_mean),
+            ("input_scale", vec![DIM], &p.input_scale),
+            ("output_mean", vec![OUT], &p.output_mean),
+            ("output_scale", vec![OUT], &p.output_scale),
         ];
-        let views: Vec<(&str, TensorView<'_>)> = data
-            .iter()
-            .map(|(name, shape, b)| {
-                (
-                    *name,
-                    TensorView::new(Dtype::F64, shape.clone(), b).expect("consistent shape"),
-                )
-            })
-            .collect();
-        let mut meta = self.metadata.clone();
+        let mut meta: std::collections::BTreeMap<String, String> =
+            self.metadata.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
         meta.insert("format".into(), FORMAT.into());
         meta.insert("format_version".into(), FORMAT_VERSION.into());
-        safetensors::serialize(views, Some(meta)).expect("serialising in memory")
+        let mut header = serde_json::Map::new();
+        header.insert(
+            "__metadata__".into(),
+            serde_json::to_value(&meta).expect("strings"),
+        );
+        let mut offset = 0usize;
+        for (name, shape, data) in &tensors {
+            let len = data.len() * 8;
+            header.insert(
+                (*name).into(),
+                serde_json::json!({
+                    "dtype": "F64",
+                    "shape": shape,
+                    "data_offsets": [offset, offset + len],
+                }),
+            );
+            offset += len;
+        }
+        // serde_json's Map keeps insertion order only with `preserve_order`; without it, it is a
+        // BTreeMap (sorted keys): either way the order is fixed.
+        let mut head = serde_json::to_vec(&header).expect("plain data");
+        while head.len() % 8 != 0 {
+            head.push(b' ');
+        }
+        let mut out = Vec::with_capacity(8 + head.len() + offset);
+        out.extend_from_slice(&(head.len() as u64).to_le_bytes());
+        out.extend_from_slice(&head);
+        for (_, _, data) in &tensors {
+            for x in data.iter() {
+                out.extend_from_slice(&x.to_le_bytes());
+            }
+        }
+        out
     }
 
     /// Writes the model atomically (temporary file, then rename): a failed write leaves any

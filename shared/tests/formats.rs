@@ -192,3 +192,17 @@ fn corrupt_models_are_refused_with_the_problem_named() {
     let e = Model::from_bytes(&m.to_bytes()).unwrap_err();
     assert!(e.to_string().contains("`weights` has shape [3, 3]"), "{e}");
 }
+
+#[test]
+fn model_bytes_do_not_depend_on_metadata_order() {
+    let mut a = tiny_model();
+    let mut b = tiny_model();
+    let keys: Vec<String> = (0..20).map(|i| format!("key{i}")).collect();
+    for k in &keys {
+        a.metadata.insert(k.clone(), k.to_uppercase());
+    }
+    for k in keys.iter().rev() {
+        b.metadata.insert(k.clone(), k.to_uppercase());
+    }
+    assert_eq!(a.to_bytes(), b.to_bytes());
+}
