@@ -56,13 +56,16 @@ pub struct Counts {
     pub holds: u64,
     /// Torques that came too late (for an earlier sample, or sent after the deadline), discarded.
     pub stale_torques: u64,
-    /// Torques with a foreign plant_id or protocol version, discarded.
+    /// Torques with a foreign plant_id or protocol version, or a NaN/Inf value, discarded.
     pub foreign_torques: u64,
     /// Log rows dropped because the writer queue was full.
     pub dropped_rows: u64,
     /// Periods that started late by more than one period (the loop fell behind).
     pub overruns: u64,
     pub errors: HotErrors,
+    /// This run's id on the wire: the runner's (from --seed) mixed with the start time and pid,
+    /// so that a restarted plant with the same seed is a new plant to the controller.
+    pub plant_id: u64,
 }
 
 struct Timing {
@@ -139,6 +142,9 @@ pub fn run(a: &Args) -> Result<(), (u8, String)> {
     let ports = PlantPorts::open(&services).map_err(setup_err)?;
 
     let runner = Runner::new(scenario.clone(), opts(a));
+    // SAFETY: getpid has no preconditions.
+    let pid = unsafe { libc::getpid() } as u64;
+    let plant_id = (runner.plant_id() ^ now_ns().rotate_left(17) ^ (pid << 40)) | 1;
     tracing::info!(
         "reach-plant: scenario {} ({} moves, {} Hz, adapt {}), period {} µs, torque deadline {} µs \
          after publish, wait {}, services {}/*, plant id {:#018x}",
@@ -150,7 +156,7 @@ pub fn run(a: &Args) -> Result<(), (u8, String)> {
         deadline_ns / 1000,
         a.wait,
         a.service_prefix,
-        runner.plant_id()
+        plant_id
     );
 
     if a.wait_for_controller > 0.0 {
@@ -204,7 +210,10 @@ pub fn run(a: &Args) -> Result<(), (u8, String)> {
                 kp: a.brake_kp,
                 kd: a.brake_kd,
             },
-            c: Counts::default(),
+            c: Counts {
+                plant_id,
+                ..Counts::default()
+            },
             hdr: a.hist_dir.as_ref().map(|_| Box::new(Hdr::new(period_ns))),
             t: Timing {
                 round_trip: Histogram::new(),
@@ -275,7 +284,12 @@ impl Loop<'_, '_> {
         loop {
             match receive_newest(&self.ports.torque) {
                 Ok((Some(t), _older)) => {
-                    if t.plant_id != plant_id || t.version != PROTOCOL_VERSION {
+                    if t.plant_id != plant_id
+                        || t.version != PROTOCOL_VERSION
+                        || !t.tau.iter().all(|x| x.is_finite())
+                    {
+                        // A NaN/Inf torque would poison the physics: refused like a foreign one
+                        // (the period counts as a miss).
                         self.c.foreign_torques += 1;
                     } else if t.seq == seq {
                         // Found after the deadline only because the plant itself was late to
@@ -315,7 +329,7 @@ impl Loop<'_, '_> {
 
     fn heartbeat(&mut self) {
         let st = Status {
-            id: self.runner.plant_id(),
+            id: self.c.plant_id,
             time_ns: now_ns(),
             samples: self.c.samples,
             misses: self.c.misses,
@@ -369,6 +383,7 @@ impl Loop<'_, '_> {
             let Some(mut s) = self.runner.observe() else {
                 break Stop::EndOfScenario;
             };
+            s.plant_id = self.c.plant_id;
             if q_hold.is_some() {
                 s.flags |= state_flags::SAFE_HOLD;
             }
@@ -528,7 +543,7 @@ fn summarise(
             },
             "rt": {"cpu": granted.cpu, "fifo": granted.fifo, "mlock": granted.mlock,
                    "detail": granted.lines},
-            "plant_id": format!("{:#018x}", runner.plant_id()),
+            "plant_id": format!("{:#018x}", c.plant_id),
             "timing": {
                 "round_trip": pj(&t.round_trip),
                 "uplink": pj(&t.uplink),
