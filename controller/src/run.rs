@@ -198,6 +198,9 @@ fn serve(a: &RunArgs, services: &Services, lp: &mut ControllerLoop, ctrl: &mut C
     let mut last_plant_seen = now_ns();
     let mut served_a_plant = false;
     let mut refused_logged = false;
+    // A plant that stops answering without its LAST sample (killed) is reported once.
+    let mut last_served = now_ns();
+    let mut silence_reported = true;
     let max_idle_ns = a.max_idle.map(|s| (s * 1e9) as u64);
     loop {
         if signal::stop_requested() {
@@ -212,6 +215,8 @@ fn serve(a: &RunArgs, services: &Services, lp: &mut ControllerLoop, ctrl: &mut C
         match lp.serve(ctrl) {
             Ok(Served::Torque { seq, new_plant }) => {
                 served_a_plant = true;
+                last_served = now_ns();
+                silence_reported = false;
                 if new_plant {
                     tracing::info!(
                         "plant {:#018x} attached (first sample {seq}); controller history reset",
@@ -221,6 +226,7 @@ fn serve(a: &RunArgs, services: &Services, lp: &mut ControllerLoop, ctrl: &mut C
             }
             Ok(Served::Finished { plant_id, seq }) => {
                 tracing::info!("plant {plant_id:#018x} finished its run after {seq} samples");
+                silence_reported = true;
                 if a.exit_after_run {
                     return Stop::RunEnded;
                 }
@@ -239,6 +245,15 @@ fn serve(a: &RunArgs, services: &Services, lp: &mut ControllerLoop, ctrl: &mut C
         if now >= next_hk {
             next_hk = now + HOUSEKEEPING_NS;
             lp.heartbeat(ctrl);
+            if !silence_reported && now.saturating_sub(last_served) >= 2 * HOUSEKEEPING_NS {
+                silence_reported = true;
+                tracing::warn!(
+                    "plant {:#018x} silent for {} ms without ending its run (stopped or \
+                     crashed); waiting for a plant",
+                    lp.plant_id(),
+                    now.saturating_sub(last_served) / 1_000_000
+                );
+            }
             if services.plant_attached() {
                 last_plant_seen = now;
             } else {
