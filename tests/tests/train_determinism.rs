@@ -1,0 +1,48 @@
+//! `reach-controller train` gives the same model file, byte for byte, for a seed, whatever the
+//! thread count (a small recipe; the shipped model is rebuilt by the same code path).
+
+#[path = "faults_common.rs"]
+mod common;
+
+use std::process::Command;
+
+#[test]
+fn train_is_bit_for_bit_repeatable_across_thread_counts() {
+    let (_, controller, _) = common::bins();
+    let dir = std::env::temp_dir().join(format!("reach-train-det-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let run = |threads: &str, name: &str| {
+        let out = dir.join(name);
+        let st = Command::new(&controller)
+            .env("RAYON_NUM_THREADS", threads)
+            .args([
+                "train",
+                "--quiet",
+                "--validate",
+                "0",
+                "--samples",
+                "4000",
+                "--stride",
+                "5",
+                "--train-size",
+                "600",
+                "--dagger-rounds",
+                "1",
+                "--dagger-moves",
+                "6",
+                "--seed",
+                "3",
+                "--out",
+            ])
+            .arg(&out)
+            .output()
+            .expect("running reach-controller train");
+        assert!(st.status.success(), "{}", String::from_utf8_lossy(&st.stderr));
+        std::fs::read(out).unwrap()
+    };
+    let a = run("1", "a.safetensors");
+    let b = run("2", "b.safetensors");
+    assert!(a.len() > 1000);
+    assert!(a == b, "the model differs between 1 and 2 threads");
+    let _ = std::fs::remove_dir_all(&dir);
+}
