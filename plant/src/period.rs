@@ -27,7 +27,9 @@ use reach_ipc::transport::{
 };
 use reach_ipc::wait::WaitMode;
 use reach_shared::log::LogRow;
-use reach_shared::msg::{PROTOCOL_VERSION, StateSample, Status, TorqueSample, state_flags};
+use reach_shared::msg::{
+    PROTOCOL_VERSION, StateSample, Status, TorqueSample, state_flags, torque_flags,
+};
 use reach_shared::runner::{PlantOptions, Runner};
 use reach_shared::scenario::Scenario;
 
@@ -58,6 +60,8 @@ pub struct Counts {
     pub stale_torques: u64,
     /// Torques with a foreign plant_id or protocol version, or a NaN/Inf value, discarded.
     pub foreign_torques: u64,
+    /// Torques flagged SAFE_TORQUE (the controller refused the state), not applied: a miss.
+    pub safe_torques: u64,
     /// Log rows dropped because the writer queue was full.
     pub dropped_rows: u64,
     /// Periods that started late by more than one period (the loop fell behind).
@@ -291,6 +295,13 @@ impl Loop<'_, '_> {
                         // A NaN/Inf torque would poison the physics: refused like a foreign one
                         // (the period counts as a miss).
                         self.c.foreign_torques += 1;
+                    } else if t.seq == seq && t.flags & torque_flags::SAFE_TORQUE != 0 {
+                        // The controller refused state k (NaN, Inf or absurd) and sent only its
+                        // safe torque (gravity compensation): the plant's own hold and brake take
+                        // over, as if it had not answered. Applying it as a normal torque lets an
+                        // arm the controller no longer understands spin up without bound.
+                        self.c.safe_torques += 1;
+                        return None;
                     } else if t.seq == seq {
                         // Found after the deadline only because the plant itself was late to
                         // look (preempted): on time if the controller sent it in time.
@@ -534,6 +545,7 @@ fn summarise(
             "safe_hold_periods": c.hold_periods,
             "stale_torques": c.stale_torques,
             "foreign_torques": c.foreign_torques,
+            "safe_torques": c.safe_torques,
             "late_period_starts": c.overruns,
             "log_rows": report.rows,
             "dropped_rows": c.dropped_rows,
