@@ -270,15 +270,18 @@ struct Check {
     detail: String,
 }
 
+/// Statistics of the finite values; NaN/Inf (an arm lost) are counted apart.
 fn stats_mm(v: &[f64]) -> Value {
-    if v.is_empty() {
-        return json!(null);
+    let mut s: Vec<f64> = v.iter().copied().filter(|x| x.is_finite()).collect();
+    let non_finite = v.len() - s.len();
+    if s.is_empty() {
+        return json!({"count": 0, "non_finite": non_finite});
     }
-    let mut s: Vec<f64> = v.to_vec();
     s.sort_by(f64::total_cmp);
     let pct = |p: f64| s[((s.len() - 1) as f64 * p).round() as usize];
     json!({
         "count": s.len(),
+        "non_finite": non_finite,
         "mean": s.iter().sum::<f64>() / s.len() as f64,
         "p50": pct(0.5),
         "p99": pct(0.99),

@@ -178,9 +178,10 @@ fn badinput_plant_does_not_apply_bad_torques() {
             25 => ([good[0], good[1], f64::NEG_INFINITY], st.plant_id),
             30 => ([1e300, -1e300, good[2]], st.plant_id),
             35 => (good, st.plant_id ^ 0xff),
+            38 => (good, st.plant_id),
             _ => (good, st.plant_id),
         };
-        if !matches!(k, 10 | 20 | 25 | 35) {
+        if !matches!(k, 10 | 20 | 25 | 35 | 38) {
             answered += 1;
         } else {
             bad += 1;
@@ -191,6 +192,12 @@ fn badinput_plant_does_not_apply_bad_torques() {
             controller_id: 7,
             tau,
             send_ns: reach_ipc::clock::now_ns(),
+            // The controller's "I refused this state" answer: not to be applied.
+            flags: if k == 38 {
+                reach_shared::msg::torque_flags::SAFE_TORQUE
+            } else {
+                0
+            },
             version: PROTOCOL_VERSION,
             ..TorqueSample::ZERO
         };
@@ -207,6 +214,7 @@ fn badinput_plant_does_not_apply_bad_torques() {
         sm["misses"].as_u64().unwrap() >= bad,
         "{bad} bad torques, {sm}"
     );
+    assert!(sm["safe_torques"].as_u64().unwrap() > 0, "{sm}");
     // An absurd but finite torque is clipped to ±80 Nm.
     assert!(rows.iter().all(|r| r.tau.iter().all(|t| t.abs() <= 80.0)));
     drop(ports);
