@@ -229,7 +229,7 @@ impl Model {
         // serde_json's Map keeps insertion order only with `preserve_order`; without it, it is a
         // BTreeMap (sorted keys): either way the order is fixed.
         let mut head = serde_json::to_vec(&header).expect("plain data");
-        while head.len() % 8 != 0 {
+        while !head.len().is_multiple_of(8) {
             head.push(b' ');
         }
         let mut out = Vec::with_capacity(8 + head.len() + offset);
