@@ -197,6 +197,8 @@ pub fn recipe(r: Recipe, seed: u64) -> RecipeConfig {
             dagger_moves: 0,
             dagger_stride: 1,
         },
+        // The shipped recipe (docs/learning.md, variant G): samples spread over 25× more moves
+        // than the paper's, ε = 0.005 for end accuracy, and six DAgger rounds.
         Recipe::Default => RecipeConfig {
             generation: GenConfig {
                 samples: 1_000_000,
@@ -205,15 +207,15 @@ pub fn recipe(r: Recipe, seed: u64) -> RecipeConfig {
                 ..GenConfig::default()
             },
             fit: FitConfig {
-                train_size: 20_000,
-                gamma: 0.1,
-                epsilon: 0.01,
+                train_size: 15_000,
+                gamma: 0.05,
+                epsilon: 0.005,
                 c: 100.0,
                 seed,
                 ..FitConfig::default()
             },
-            dagger_rounds: 2,
-            dagger_moves: 400,
+            dagger_rounds: 6,
+            dagger_moves: 600,
             dagger_stride: 20,
         },
     }
