@@ -1,6 +1,8 @@
 //! The trajectory log of SPEC §7 (CSV, one row per control sample, SI units):
 //!
-//!     t,move,q1,q2,q3,qd1,qd2,qd3,tau1,tau2,tau3,x,y,z,xd,yd,zd,tx,ty,tz,damping,payload
+//! ```text
+//! t,move,q1,q2,q3,qd1,qd2,qd3,tau1,tau2,tau3,x,y,z,xd,yd,zd,tx,ty,tz,damping,payload
+//! ```
 //!
 //! Numbers are written in the shortest form that reads back exactly (ryu), so a log read back
 //! holds the same bits that were simulated.

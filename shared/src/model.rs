@@ -204,8 +204,11 @@ impl Model {
             ("output_mean", vec![OUT], &p.output_mean),
             ("output_scale", vec![OUT], &p.output_scale),
         ];
-        let mut meta: std::collections::BTreeMap<String, String> =
-            self.metadata.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
+        let mut meta: std::collections::BTreeMap<String, String> = self
+            .metadata
+            .iter()
+            .map(|(k, v)| (k.clone(), v.clone()))
+            .collect();
         meta.insert("format".into(), FORMAT.into());
         meta.insert("format_version".into(), FORMAT_VERSION.into());
         let mut header = serde_json::Map::new();

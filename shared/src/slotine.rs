@@ -5,10 +5,12 @@
 //! model (the virtual point mass of eq. 1) is integrated from the state at the start of each move,
 //! and the arm tracks it:
 //!
-//!     r̃ = r − r_m,  ṙ_r = ṙ_m − Λ r̃,  r̈_r = r̈_m − Λ (ṙ − ṙ_m)
-//!     q̇_r = J⁻¹ ṙ_r,  q̈_r = J⁻¹ (r̈_r − J̇ q̇_r),  s = q̇ − q̇_r
-//!     τ = H(m̂) q̈_r + C(q, q̇; m̂) q̇_r + g(q; m̂) − K_D s
-//!     dm̂/dt = −Γ Yᵀ s,   Y = Jᵀ (J q̈_r + J̇ q̇_r + g ẑ)
+//! ```text
+//! r̃ = r − r_m,  ṙ_r = ṙ_m − Λ r̃,  r̈_r = r̈_m − Λ (ṙ − ṙ_m)
+//! q̇_r = J⁻¹ ṙ_r,  q̈_r = J⁻¹ (r̈_r − J̇ q̇_r),  s = q̇ − q̇_r
+//! τ = H(m̂) q̈_r + C(q, q̇; m̂) q̇_r + g(q; m̂) − K_D s
+//! dm̂/dt = −Γ Yᵀ s,   Y = Jᵀ (J q̈_r + J̇ q̇_r + g ẑ)
+//! ```
 //!
 //! C(q, q̇) q̇_r with the Christoffel C is the symmetric bilinear form of the velocity terms:
 //! ½ (Q(q̇ + q̇_r) − Q(q̇) − Q(q̇_r)) with Q(v) = h0(q, v) − g(q), three Newton–Euler passes.

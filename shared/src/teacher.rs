@@ -1,7 +1,9 @@
 //! The model-based law of SPEC §2 (eq. 7): the tip behaves like a point mass m on a spring K and a
 //! damper C tied to the target,
 //!
-//!     τ = H (m J)⁻¹ ( −K (r − r_d) − C J q̇ − m A ) + h0,
+//! ```text
+//! τ = H (m J)⁻¹ ( −K (r − r_d) − C J q̇ − m A ) + h0,
+//! ```
 //!
 //! clipped to ±80 Nm per joint.
 

@@ -6,16 +6,14 @@ use reach_shared::arm::{self, Arm, Geometry, JointState, workspace};
 use reach_shared::glam::{DMat3, DVec3};
 
 fn random_state(rng: &mut ChaCha8Rng) -> JointState {
-    loop {
-        let p = workspace::sample(|| rng.random::<f64>());
-        let q = arm::inverse_kinematics(p).unwrap();
-        let qd = [
-            rng.random_range(-2.0..2.0),
-            rng.random_range(-2.0..2.0),
-            rng.random_range(-2.0..2.0),
-        ];
-        return JointState { q, qd };
-    }
+    let p = workspace::sample(|| rng.random::<f64>());
+    let q = arm::inverse_kinematics(p).unwrap();
+    let qd = [
+        rng.random_range(-2.0..2.0),
+        rng.random_range(-2.0..2.0),
+        rng.random_range(-2.0..2.0),
+    ];
+    JointState { q, qd }
 }
 
 fn at(m: &DMat3, r: usize, c: usize) -> f64 {

@@ -45,8 +45,16 @@ fn pick_and_place_places_within_a_millimetre_with_noise() {
         // Move 3 is the place (1 kg), move 4 the free reach after the release.
         for i in [0, 3, 4] {
             let lim = if noise > 0.0 { 2e-3 } else { 1e-3 };
-            assert!(m[i].final_error < lim, "noise {noise}, move {i}: {:?}", m[i]);
-            assert!(m[i].overshoot < 0.5e-3, "noise {noise}, move {i}: {:?}", m[i]);
+            assert!(
+                m[i].final_error < lim,
+                "noise {noise}, move {i}: {:?}",
+                m[i]
+            );
+            assert!(
+                m[i].overshoot < 0.5e-3,
+                "noise {noise}, move {i}: {:?}",
+                m[i]
+            );
         }
     }
 }

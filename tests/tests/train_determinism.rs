@@ -37,7 +37,11 @@ fn train_is_bit_for_bit_repeatable_across_thread_counts() {
             .arg(&out)
             .output()
             .expect("running reach-controller train");
-        assert!(st.status.success(), "{}", String::from_utf8_lossy(&st.stderr));
+        assert!(
+            st.status.success(),
+            "{}",
+            String::from_utf8_lossy(&st.stderr)
+        );
         std::fs::read(out).unwrap()
     };
     let a = run("1", "a.safetensors");
