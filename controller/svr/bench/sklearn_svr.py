@@ -9,9 +9,15 @@ same gamma, C, epsilon, tol, cache_size and shrinking; writes
 WORKDIR/result.json with the total fit time, and per output the support
 indices, dual coefficients (beta = alpha - alpha*), intercept and the
 objective LIBSVM printed ("obj = ...", captured from its verbose output).
+If WORKDIR/result.json already holds the result for the same data and
+parameters (same sha256 of meta.json and the data files), it is reused; if
+another instance is fitting the same data (WORKDIR/running.<sha>), this one
+waits for it. That lets a long sklearn run be started ahead of, or in
+parallel with, `examples/compare.rs`.
 Dev-only; needs numpy and scikit-learn (pip install scikit-learn).
 """
 
+import hashlib
 import json
 import os
 import re
@@ -45,8 +51,39 @@ def fit_capturing_libsvm_output(model, x, y):
     return dt, cpu, (float(m[-1]) if m else None)
 
 
+def data_sha(wd):
+    h = hashlib.sha256()
+    for name in ["meta.json", "x.f64", "y0.f64", "y1.f64", "y2.f64"]:
+        with open(os.path.join(wd, name), "rb") as f:
+            h.update(f.read())
+    return h.hexdigest()
+
+
+def cached(wd, sha):
+    try:
+        r = json.load(open(os.path.join(wd, "result.json")))
+    except (OSError, ValueError):
+        return False
+    return r.get("data_sha") == sha
+
+
 def main():
     wd = sys.argv[1]
+    sha = data_sha(wd)
+    lock = os.path.join(wd, f"running.{sha[:16]}")
+    while not cached(wd, sha) and os.path.exists(lock):
+        time.sleep(5)
+    if cached(wd, sha):
+        print("reusing result.json for the same data", file=sys.stderr)
+        return
+    open(lock, "w").close()
+    try:
+        fit_all(wd, sha)
+    finally:
+        os.remove(lock)
+
+
+def fit_all(wd, sha):
     meta = json.load(open(os.path.join(wd, "meta.json")))
     n, d = meta["n"], meta["d"]
     x = np.fromfile(os.path.join(wd, "x.f64"), dtype="<f8").reshape(n, d)
@@ -79,7 +116,13 @@ def main():
         )
         print(f"output {o}: {dt:.2f} s, {len(model.support_)} SVs, obj {obj}", file=sys.stderr)
     json.dump(
-        {"version": sklearn.__version__, "seconds": total, "cpu_seconds": total_cpu, "outputs": outputs},
+        {
+            "version": sklearn.__version__,
+            "seconds": total,
+            "cpu_seconds": total_cpu,
+            "data_sha": sha,
+            "outputs": outputs,
+        },
         open(os.path.join(wd, "result.json"), "w"),
     )
 

@@ -5,7 +5,7 @@
 //! ```text
 //! cargo run --release -p reach-svr --example compare -- --n 10000 [--test 2000] [--seed 1]
 //!     [--noise 0.1] [--cache-mb 1024] [--no-libsvm] [--no-sklearn] [--sequential]
-//!     [--python python3] [--workdir /tmp/reach-svr-bench]
+//!     [--python python3] [--workdir /tmp/reach-svr-bench] [--write-data-only]
 //! ```
 //!
 //! Every model's dual objective is recomputed the same way in f64
@@ -29,6 +29,7 @@ struct Args {
     libsvm: bool,
     sklearn: bool,
     sequential: bool,
+    write_only: bool,
     python: String,
     workdir: PathBuf,
 }
@@ -43,6 +44,7 @@ fn parse() -> Args {
         libsvm: true,
         sklearn: true,
         sequential: false,
+        write_only: false,
         python: "python3".into(),
         workdir: std::env::temp_dir().join("reach-svr-bench"),
     };
@@ -60,6 +62,7 @@ fn parse() -> Args {
             "--no-libsvm" => a.libsvm = false,
             "--no-sklearn" => a.sklearn = false,
             "--sequential" => a.sequential = true,
+            "--write-data-only" => a.write_only = true,
             _ => panic!("unknown argument {k}"),
         }
     }
@@ -207,7 +210,7 @@ fn write_f64(path: &std::path::Path, v: &[f64]) {
     std::fs::write(path, b).expect("write data file");
 }
 
-fn run_sklearn(a: &Args, tr: &Dataset, p: &SvrParams) -> Option<Row> {
+fn write_data(a: &Args, tr: &Dataset, p: &SvrParams) {
     std::fs::create_dir_all(&a.workdir).expect("workdir");
     write_f64(&a.workdir.join("x.f64"), &tr.x);
     for o in 0..3 {
@@ -218,6 +221,10 @@ fn run_sklearn(a: &Args, tr: &Dataset, p: &SvrParams) -> Option<Row> {
         "tol": p.tol, "cache_size": p.cache_mb, "shrinking": p.shrinking,
     });
     std::fs::write(a.workdir.join("meta.json"), meta.to_string()).expect("meta");
+}
+
+fn run_sklearn(a: &Args, tr: &Dataset, p: &SvrParams) -> Option<Row> {
+    write_data(a, tr, p);
     let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("bench/sklearn_svr.py");
     let out = Command::new(&a.python)
         .arg(&script)
@@ -294,6 +301,11 @@ fn main() {
     );
 
     let mut rows = Vec::new();
+    if a.write_only {
+        write_data(&a, &tr, &p);
+        println!("wrote {}", a.workdir.display());
+        return;
+    }
     println!("load average before: {}", loadavg());
     let t0 = Instant::now();
     let c0 = cpu_seconds();
