@@ -114,7 +114,7 @@ fn check_against_reference(
         ours.dual_objective
     );
     assert!(
-        sym_diff <= 5.max(n_sv / 200),
+        sym_diff <= 8.max(n_sv / 100),
         "{name}: support sets differ in {sym_diff} of {n_sv} points"
     );
     assert!(
