@@ -38,6 +38,9 @@ pub struct CompareArgs {
     /// Print JSON instead of a table.
     #[arg(long)]
     pub json: bool,
+    /// Also print every move's final error (mm) per controller.
+    #[arg(long)]
+    pub per_move: bool,
     #[command(flatten)]
     pub adapt: AdaptArgs,
 }
@@ -136,6 +139,19 @@ pub fn main(a: CompareArgs) -> ExitCode {
                     .collect()
             })
             .collect();
+        if a.per_move {
+            for (i, sc) in moves.iter().enumerate() {
+                let m = &sc.moves[0];
+                print!(
+                    "{p} kg move {i}: start {:?} target {:?} C {:.0}:",
+                    sc.start, m.target, m.damping
+                );
+                for res in &results {
+                    print!(" {:.3}", res[i].final_error * 1e3);
+                }
+                println!();
+            }
+        }
         for (w, res) in results.iter().enumerate() {
             let rise_rel: Vec<f64> = res
                 .iter()

@@ -99,6 +99,9 @@ pub struct AdaptArgs {
     /// Learning rate of γ (0 keeps it fixed).
     #[arg(long, default_value_t = reach_shared::control::AdaptConfig::default().rates.gamma)]
     pub eta_gamma: f64,
+    /// Clamp of the normalised EBP error (Huber-like; inf = plain gradient).
+    #[arg(long, default_value_t = reach_shared::control::AdaptConfig::default().rates.max_error)]
+    pub ebp_max_error: f64,
 }
 
 impl AdaptArgs {
@@ -108,6 +111,7 @@ impl AdaptArgs {
         c.rates.bias = self.eta;
         c.rates.centers = self.eta_centers;
         c.rates.gamma = self.eta_gamma;
+        c.rates.max_error = self.ebp_max_error;
         c
     }
 }

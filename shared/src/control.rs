@@ -45,6 +45,8 @@ pub struct AdaptConfig {
     /// Reset to the trained model when the normalised prediction error exceeds this (a guard
     /// against divergence), or on any non-finite parameter.
     pub reset_error: f64,
+    /// Skip the EBP step for samples whose torque hit the ±80 Nm clip.
+    pub skip_saturated: bool,
 }
 
 impl Default for AdaptConfig {
@@ -58,8 +60,10 @@ impl Default for AdaptConfig {
                 centers: 1e-6,
                 gamma: 1e-6,
                 max_step: 0.05,
+                max_error: 0.1,
             },
             reset_error: 50.0,
+            skip_saturated: true,
         }
     }
 }
@@ -279,6 +283,11 @@ impl Controller {
         let Some((mut x, tau)) = self.pair.take() else {
             return AdaptOutcome::Skipped;
         };
+        // A saturated torque says little about the law (the arm followed the clip, not the
+        // network): learning from it corrupts the network on fast transients. Skip it.
+        if cfg.skip_saturated && tau.iter().any(|t| t.abs() >= crate::arm::TAU_MAX) {
+            return AdaptOutcome::Skipped;
+        }
         let e_new = teacher::reassigned_error(
             x[9],
             DVec3::from_array(s.tip_vel_prev),

@@ -420,6 +420,9 @@ pub struct EbpRates {
     pub gamma: f64,
     /// Largest change of any single parameter in one step (a guard rail).
     pub max_step: f64,
+    /// The normalised output error is clamped to ±this before the update (a Huber-like loss):
+    /// a sample far from the network's prediction moves it no more than one this far off.
+    pub max_error: f64,
 }
 
 impl EbpRates {
@@ -431,6 +434,7 @@ impl EbpRates {
             centers: eta,
             gamma: eta,
             max_step: 0.05,
+            max_error: f64::INFINITY,
         }
     }
 }
@@ -659,6 +663,9 @@ impl RbfNetwork {
         if !(e.iter().all(|v| v.is_finite()) && xn.iter().all(|v| v.is_finite())) {
             return Err(EbpError::NotFinite);
         }
+        let e_raw = e;
+        let me = rates.max_error;
+        let e = e.map(|v| v.clamp(-me, me));
         let lim = rates.max_step;
         let g = self.gamma;
         // γ gradient and center updates use the weights before this step's change.
@@ -681,7 +688,7 @@ impl RbfNetwork {
         }
         let dg = (rates.gamma * gamma_grad).clamp(-lim * g, lim * g);
         self.gamma = (g - dg).max(1e-6);
-        Ok(e)
+        Ok(e_raw)
     }
 
     /// [`RbfNetwork::ebp_step`] as first written (on [`RbfNetwork::forward_plain`], one center
@@ -702,6 +709,9 @@ impl RbfNetwork {
         if !(e.iter().all(|v| v.is_finite()) && xn.iter().all(|v| v.is_finite())) {
             return Err(EbpError::NotFinite);
         }
+        let e_raw = e;
+        let me = rates.max_error;
+        let e = e.map(|v| v.clamp(-me, me));
         let n = self.n;
         let lim = rates.max_step;
         let g = self.gamma;
@@ -734,7 +744,7 @@ impl RbfNetwork {
         }
         let dg = (rates.gamma * gamma_grad).clamp(-lim * g, lim * g);
         self.gamma = (g - dg).max(1e-6);
-        Ok(e)
+        Ok(e_raw)
     }
 
     /// True when every parameter is finite.
