@@ -60,6 +60,9 @@ fn fault_controller_kill9_mid_move_plant_holds_then_restarted_controller_resumes
     std::thread::sleep(Duration::from_millis(700)); // mid-move: the tip moves at ~0.2 m/s
     let killed = Instant::now();
     c1.kill9();
+    // Stay dead for 30 periods (150 ms at 200 Hz) so that the plant must notice and hold: a
+    // restart within 2 periods would (correctly) never trigger the hold.
+    std::thread::sleep(Duration::from_millis(150));
     let mut c2 = Proc::spawn(
         "controller2",
         &ctrl,
