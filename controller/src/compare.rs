@@ -15,7 +15,7 @@ use reach_shared::slotine::SlotineLiGains;
 use serde::Serialize;
 
 use crate::AdaptArgs;
-use crate::train::validate::random_moves;
+use crate::train::validate::{median, random_moves, worst};
 
 /// Flags of `compare`.
 #[derive(Debug, clap::Args)]
@@ -67,21 +67,6 @@ pub struct Row {
     pub path_median_mm: f64,
     pub path_worst_mm: f64,
     pub overshoot_worst_mm: f64,
-}
-
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(|a, b| a.total_cmp(b));
-    v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
-}
-
-fn worst(v: &[f64]) -> f64 {
-    v.iter().fold(0.0f64, |a, &b| {
-        if a.is_nan() || b.is_nan() {
-            f64::NAN
-        } else {
-            a.max(b)
-        }
-    })
 }
 
 fn run_one(sc: &Scenario, which: usize, net: &Model, cfg: AdaptConfig, noise: f64) -> MoveMetrics {
@@ -166,12 +151,12 @@ pub fn main(a: CompareArgs) -> ExitCode {
                 payload_kg: p,
                 moves: res.len(),
                 final_median_mm: median(finals.clone()),
-                final_worst_mm: worst(&finals),
+                final_worst_mm: worst(finals.iter().copied()),
                 rise_rel_median: median(rise_rel.clone()),
-                rise_rel_worst: worst(&rise_rel),
+                rise_rel_worst: worst(rise_rel.iter().copied()),
                 path_median_mm: median(paths.clone()),
-                path_worst_mm: worst(&paths),
-                overshoot_worst_mm: worst(&overs),
+                path_worst_mm: worst(paths.iter().copied()),
+                overshoot_worst_mm: worst(overs.iter().copied()),
             });
         }
     }

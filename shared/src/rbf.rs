@@ -644,6 +644,39 @@ impl RbfNetwork {
         self.denormalise_output(&f)
     }
 
+    /// The EBP error of a forward pass `f` at `xn` towards raw `y`: (raw, clamped to
+    /// ±`rates.max_error`), or an error on a NaN/Inf. Shared by the fused and the plain step.
+    #[inline]
+    fn ebp_error(
+        &self,
+        xn: &[f64; DIM],
+        y: &[f64; OUT],
+        f: &[f64; OUT],
+        rates: &EbpRates,
+    ) -> Result<([f64; OUT], [f64; OUT]), EbpError> {
+        let yn = self.normalise_output(y);
+        let mut e = [0.0; OUT];
+        for o in 0..OUT {
+            e[o] = yn[o] - f[o];
+        }
+        if !(e.iter().all(|v| v.is_finite()) && xn.iter().all(|v| v.is_finite())) {
+            return Err(EbpError::NotFinite);
+        }
+        let me = rates.max_error;
+        Ok((e, e.map(|v| v.clamp(-me, me))))
+    }
+
+    /// The bias and γ part of an EBP step, after the per-center update returned the γ gradient.
+    #[inline]
+    fn ebp_bias_gamma(&mut self, e: &[f64; OUT], gamma_grad: f64, rates: &EbpRates) {
+        let (lim, g) = (rates.max_step, self.gamma);
+        for (b, &eo) in self.bias.iter_mut().zip(e) {
+            *b += (rates.bias * eo).clamp(-lim, lim);
+        }
+        let dg = (rates.gamma * gamma_grad).clamp(-lim * g, lim * g);
+        self.gamma = (g - dg).max(1e-6);
+    }
+
     /// One EBP step (SPEC §4) towards the raw pair (x, y): gradient descent on ½‖y_n − f(x_n)‖²
     /// for w, b, c_i and γ, every change clamped to `rates.max_step`. Returns the normalised
     /// error before the step. On a NaN/Inf anywhere nothing is changed.
@@ -654,18 +687,8 @@ impl RbfNetwork {
         rates: &EbpRates,
     ) -> Result<[f64; OUT], EbpError> {
         let xn = self.normalise_input(x);
-        let yn = self.normalise_output(y);
         let f = self.forward_normalised(&xn);
-        let mut e = [0.0; OUT];
-        for o in 0..OUT {
-            e[o] = yn[o] - f[o];
-        }
-        if !(e.iter().all(|v| v.is_finite()) && xn.iter().all(|v| v.is_finite())) {
-            return Err(EbpError::NotFinite);
-        }
-        let e_raw = e;
-        let me = rates.max_error;
-        let e = e.map(|v| v.clamp(-me, me));
+        let (e_raw, e) = self.ebp_error(&xn, y, &f, rates)?;
         let lim = rates.max_step;
         let g = self.gamma;
         // γ gradient and center updates use the weights before this step's change.
@@ -683,11 +706,7 @@ impl RbfNetwork {
                 lim,
             },
         );
-        for (b, &eo) in self.bias.iter_mut().zip(&e) {
-            *b += (rates.bias * eo).clamp(-lim, lim);
-        }
-        let dg = (rates.gamma * gamma_grad).clamp(-lim * g, lim * g);
-        self.gamma = (g - dg).max(1e-6);
+        self.ebp_bias_gamma(&e, gamma_grad, rates);
         Ok(e_raw)
     }
 
@@ -700,18 +719,8 @@ impl RbfNetwork {
         rates: &EbpRates,
     ) -> Result<[f64; OUT], EbpError> {
         let xn = self.normalise_input(x);
-        let yn = self.normalise_output(y);
         let f = self.forward_plain(&xn);
-        let mut e = [0.0; OUT];
-        for o in 0..OUT {
-            e[o] = yn[o] - f[o];
-        }
-        if !(e.iter().all(|v| v.is_finite()) && xn.iter().all(|v| v.is_finite())) {
-            return Err(EbpError::NotFinite);
-        }
-        let e_raw = e;
-        let me = rates.max_error;
-        let e = e.map(|v| v.clamp(-me, me));
+        let (e_raw, e) = self.ebp_error(&xn, y, &f, rates)?;
         let n = self.n;
         let lim = rates.max_step;
         let g = self.gamma;
@@ -739,11 +748,7 @@ impl RbfNetwork {
                 w2[i] += (we * e[2] * phi[i]).clamp(-lim, lim);
             }
         }
-        for (b, &eo) in self.bias.iter_mut().zip(&e) {
-            *b += (rates.bias * eo).clamp(-lim, lim);
-        }
-        let dg = (rates.gamma * gamma_grad).clamp(-lim * g, lim * g);
-        self.gamma = (g - dg).max(1e-6);
+        self.ebp_bias_gamma(&e, gamma_grad, rates);
         Ok(e_raw)
     }
 

@@ -65,12 +65,21 @@ pub struct Summary {
     pub teacher_worst_path_mm: f64,
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
+/// The median (upper one for an even count), NaN for no values.
+pub fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(|a, b| a.total_cmp(b));
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    v[v.len() / 2]
+    v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
+}
+
+/// The largest value, NaN if any is NaN (a move that never reached counts as worst).
+pub fn worst(v: impl IntoIterator<Item = f64>) -> f64 {
+    v.into_iter().fold(0.0f64, |a, b| {
+        if a.is_nan() || b.is_nan() {
+            f64::NAN
+        } else {
+            a.max(b)
+        }
+    })
 }
 
 /// Runs every move with the frozen network and with the teacher.
@@ -93,15 +102,7 @@ pub fn compare(net: &RbfNetwork, moves: &[Scenario]) -> (Vec<Compared>, Summary)
         })
         .collect();
     let finals: Vec<f64> = rows.iter().map(|r| r.net.final_error * 1e3).collect();
-    let worst = |f: &dyn Fn(&Compared) -> f64| {
-        rows.iter().map(f).fold(0.0f64, |a, b| {
-            if b.is_nan() || a.is_nan() {
-                f64::NAN
-            } else {
-                a.max(b)
-            }
-        })
-    };
+    let worst = |f: &dyn Fn(&Compared) -> f64| worst(rows.iter().map(f));
     let s = Summary {
         moves: rows.len(),
         reached_2_5mm: finals.iter().filter(|f| **f < 2.5).count(),
