@@ -463,9 +463,7 @@ fn run(a: &LatencyArgs) -> Result<(), (u8, String)> {
                 }
             }
         };
-        m.metrics
-            .write_hgrm(&dir)
-            .map_err(|e| (1, format!("{}: {e}", t.name())))?;
+        hist::write_hgrm(&m.metrics, &dir).map_err(|e| (1, format!("{}: {e}", t.name())))?;
         let rt = m.metrics.get("round_trip");
         eprintln!(
             "    {:.1} s: {} samples, {} misses; round trip p50 {:.1} µs p99.9 {:.1} µs max {:.1} µs",
@@ -583,7 +581,7 @@ fn summarise(
         let mut v = json!({
             "description": m.t.describe(),
             "rate_hz": a.rate,
-            "metrics": m.metrics.json(),
+            "metrics": hist::json(&m.metrics),
         });
         if let (Value::Object(o), Value::Object(e)) = (&mut v, &m.extra) {
             for (k, x) in e {

@@ -10,7 +10,6 @@ use std::process::ExitCode;
 use clap::Parser;
 use reach_ipc::wait::WaitMode;
 
-mod hdr;
 mod hold;
 mod period;
 mod writer;

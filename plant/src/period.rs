@@ -34,9 +34,9 @@ use reach_shared::runner::{PlantOptions, Runner};
 use reach_shared::scenario::Scenario;
 
 use crate::Args;
-use crate::hdr::Hdr;
 use crate::hold::{self, Brake};
 use crate::writer::{self, QUEUE_CAPACITY};
+use reach_ipc::loop_hist::LoopHistograms as Hdr;
 
 /// Why the loop stopped.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -5,22 +5,9 @@ use std::fmt::Write as _;
 use std::path::Path;
 
 use hdrhistogram::Histogram;
-use hdrhistogram::serialization::Deserializer;
-use reach_shared::msg::TorqueSample;
 use serde_json::{Value, json};
 
-/// The metrics, in this order; the names are those of `reach-plant --hist-dir` (NAME.hdr) and of
-/// the files written here (NAME.hgrm).
-pub const NAMES: [&str; 8] = [
-    "wake_lateness",
-    "period_jitter",
-    "round_trip",
-    "uplink",
-    "downlink",
-    "infer",
-    "ebp",
-    "compute",
-];
+pub use reach_ipc::loop_hist::{LoopHistograms as Metrics, NAMES};
 
 /// What each metric is (for the JSON and the docs).
 pub const MEANING: [&str; 8] = [
@@ -34,91 +21,22 @@ pub const MEANING: [&str; 8] = [
     "controller compute per period: inference + EBP (infer_ns + ebp_prev_ns)",
 ];
 
-/// One histogram per metric, values in ns.
-pub struct Metrics {
-    pub h: Vec<Histogram<u64>>,
-    period_ns: u64,
-    last_wake: u64,
+/// Writes `dir/NAME.hgrm` (HdrHistogram percentile text) for every metric.
+pub fn write_hgrm(m: &Metrics, dir: &Path) -> Result<(), String> {
+    for (name, h) in NAMES.iter().zip(&m.h) {
+        let p = dir.join(format!("{name}.hgrm"));
+        std::fs::write(&p, hgrm(h)).map_err(|e| format!("cannot write {}: {e}", p.display()))?;
+    }
+    Ok(())
 }
 
-fn new_hist() -> Histogram<u64> {
-    // 1 ns .. 100 s, 3 significant digits (what reach-plant uses); values above saturate.
-    let mut h = Histogram::new_with_bounds(1, 100_000_000_000, 3).expect("valid bounds");
-    // Writes every count: the pages are touched before the measurement loop.
-    h.reset();
-    h
-}
-
-impl Metrics {
-    pub fn new(period_ns: u64) -> Self {
-        Metrics {
-            h: NAMES.iter().map(|_| new_hist()).collect(),
-            period_ns,
-            last_wake: 0,
-        }
+/// `{"round_trip": {...percentiles...}, ...}`.
+pub fn json(m: &Metrics) -> Value {
+    let mut o = serde_json::Map::new();
+    for (name, h) in NAMES.iter().zip(&m.h) {
+        o.insert(name.to_string(), percentiles(h));
     }
-
-    /// Reads `dir/NAME.hdr` (written by `reach-plant --hist-dir`).
-    pub fn load(dir: &Path, period_ns: u64) -> Result<Self, String> {
-        let mut m = Metrics::new(period_ns);
-        for (name, h) in NAMES.iter().zip(m.h.iter_mut()) {
-            let p = dir.join(format!("{name}.hdr"));
-            let bytes =
-                std::fs::read(&p).map_err(|e| format!("cannot read {}: {e}", p.display()))?;
-            *h = Deserializer::new()
-                .deserialize(&mut bytes.as_slice())
-                .map_err(|e| format!("cannot decode {}: {e:?}", p.display()))?;
-        }
-        Ok(m)
-    }
-
-    pub fn get(&self, name: &str) -> &Histogram<u64> {
-        let i = NAMES.iter().position(|n| *n == name).expect("known metric");
-        &self.h[i]
-    }
-
-    /// The period started at `woke` for the schedule `tk`. Allocation-free.
-    #[inline]
-    pub fn wake(&mut self, tk: u64, woke: u64) {
-        self.h[0].saturating_record(woke.saturating_sub(tk));
-        if self.last_wake > 0 {
-            let dt = woke.saturating_sub(self.last_wake);
-            self.h[1].saturating_record(dt.abs_diff(self.period_ns));
-        }
-        self.last_wake = woke;
-    }
-
-    /// Torque `t` for the state published at `send_ns` arrived at `now`. Allocation-free.
-    #[inline]
-    pub fn answered(&mut self, send_ns: u64, now: u64, t: &TorqueSample) {
-        self.h[2].saturating_record(now.saturating_sub(send_ns));
-        self.h[3].saturating_record(t.recv_ns.saturating_sub(send_ns));
-        self.h[4].saturating_record(now.saturating_sub(t.send_ns));
-        self.h[5].saturating_record(t.infer_ns as u64);
-        if t.ebp_prev_ns > 0 {
-            self.h[6].saturating_record(t.ebp_prev_ns as u64);
-        }
-        self.h[7].saturating_record(t.infer_ns as u64 + t.ebp_prev_ns as u64);
-    }
-
-    /// Writes `dir/NAME.hgrm` for every metric.
-    pub fn write_hgrm(&self, dir: &Path) -> Result<(), String> {
-        for (name, h) in NAMES.iter().zip(&self.h) {
-            let p = dir.join(format!("{name}.hgrm"));
-            std::fs::write(&p, hgrm(h))
-                .map_err(|e| format!("cannot write {}: {e}", p.display()))?;
-        }
-        Ok(())
-    }
-
-    /// `{"round_trip": {...percentiles...}, ...}`.
-    pub fn json(&self) -> Value {
-        let mut m = serde_json::Map::new();
-        for (name, h) in NAMES.iter().zip(&self.h) {
-            m.insert(name.to_string(), percentiles(h));
-        }
-        Value::Object(m)
-    }
+    Value::Object(o)
 }
 
 /// Value at quantile `q`, µs (0 for an empty histogram).

@@ -16,6 +16,7 @@
 pub mod clock;
 pub mod controller_loop;
 pub mod hist;
+pub mod loop_hist;
 pub mod rt;
 pub mod service;
 pub mod signal;

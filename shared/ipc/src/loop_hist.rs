@@ -1,4 +1,5 @@
-//! Optional per-sample HDR histograms (`--hist-dir DIR`), for `reach-bench latency`.
+//! The per-sample loop histograms (HdrHistogram, ns): recorded by `reach-plant --hist-dir DIR`
+//! and by `reach-bench latency`'s own baselines, read back by the bench — one definition for both.
 //!
 //! Allocated and pre-touched before the loop; recording into a pre-sized
 //! `hdrhistogram::Histogram` is an index computation and an increment (no allocation, no I/O).
@@ -7,7 +8,7 @@
 use std::path::Path;
 
 use hdrhistogram::Histogram;
-use hdrhistogram::serialization::{Serializer, V2Serializer};
+use hdrhistogram::serialization::{Deserializer, Serializer, V2Serializer};
 use reach_shared::msg::TorqueSample;
 
 /// The histograms, ns: file names in this order.
@@ -22,13 +23,14 @@ pub const NAMES: [&str; 8] = [
     "compute",
 ];
 
-pub struct Hdr {
-    h: Vec<Histogram<u64>>,
+/// One histogram per metric of [`NAMES`], values in ns.
+pub struct LoopHistograms {
+    pub h: Vec<Histogram<u64>>,
     period_ns: u64,
     last_wake: u64,
 }
 
-impl Hdr {
+impl LoopHistograms {
     pub fn new(period_ns: u64) -> Self {
         let h = NAMES
             .iter()
@@ -40,7 +42,7 @@ impl Hdr {
                 h
             })
             .collect();
-        Hdr {
+        LoopHistograms {
             h,
             period_ns,
             last_wake: 0,
@@ -69,6 +71,26 @@ impl Hdr {
             self.h[6].saturating_record(t.ebp_prev_ns as u64);
         }
         self.h[7].saturating_record(t.infer_ns as u64 + t.ebp_prev_ns as u64);
+    }
+
+    /// Reads `dir/NAME.hdr` (as written by [`LoopHistograms::write`]).
+    pub fn load(dir: &Path, period_ns: u64) -> Result<Self, String> {
+        let mut m = LoopHistograms::new(period_ns);
+        for (name, h) in NAMES.iter().zip(m.h.iter_mut()) {
+            let p = dir.join(format!("{name}.hdr"));
+            let bytes =
+                std::fs::read(&p).map_err(|e| format!("cannot read {}: {e}", p.display()))?;
+            *h = Deserializer::new()
+                .deserialize(&mut bytes.as_slice())
+                .map_err(|e| format!("cannot decode {}: {e:?}", p.display()))?;
+        }
+        Ok(m)
+    }
+
+    /// The histogram of metric `name` (one of [`NAMES`]).
+    pub fn get(&self, name: &str) -> &Histogram<u64> {
+        let i = NAMES.iter().position(|n| *n == name).expect("known metric");
+        &self.h[i]
     }
 
     /// Writes `dir/NAME.hdr` for every histogram.
