@@ -112,6 +112,12 @@ pub struct SoakArgs {
     /// No per-cycle lines on stdout.
     #[arg(long)]
     pub quiet: bool,
+
+    /// Only write the plan (`--out`/scenario.toml) and exit: the same cycles can then be run
+    /// in-process with `reach-controller simulate --controller rbf --scenario ...`, which gives
+    /// the daemons' trajectory bit for bit when they miss no deadline.
+    #[arg(long)]
+    pub plan_only: bool,
 }
 
 /// Parses `90`, `90s`, `10m`, `1.5h`, `2d` into seconds.
@@ -364,6 +370,18 @@ fn run(a: &SoakArgs) -> Result<bool, String> {
     let scen_path = a.out.join("scenario.toml");
     std::fs::write(&scen_path, plan.scenario.to_toml())
         .map_err(|e| format!("cannot write {}: {e}", scen_path.display()))?;
+    if a.plan_only {
+        println!(
+            "reach-bench soak: {} cycles ({} moves) planned for {:.0} s at {} Hz, seed {}: {}",
+            plan.cycles.len(),
+            plan.scenario.moves.len(),
+            a.duration,
+            a.rate,
+            a.seed,
+            scen_path.display()
+        );
+        return Ok(true);
+    }
     let log_path = a.out.join("plant.csv");
     let psum_path = a.out.join("plant.json");
     let csum_path = a.out.join("controller.json");
@@ -711,6 +729,19 @@ fn run(a: &SoakArgs) -> Result<bool, String> {
             transport_errors(&csum)
         ),
     );
+    let stops = u(&psum, "protective_stops");
+    check(
+        "no protective stop (the controller never lost the arm)",
+        stops as f64,
+        0.0,
+        stops == 0,
+        format!(
+            "{} periods braked by the plant's speed monitor; {} samples of recovery by the \
+             controller",
+            u(&psum, "protective_stop_periods"),
+            u(&csum, "recovery_samples")
+        ),
+    );
     check(
         "no out-of-order sample",
         tail.out_of_order as f64,
@@ -793,6 +824,7 @@ fn run(a: &SoakArgs) -> Result<bool, String> {
         "misses": misses,
         "max_consecutive_misses": u(&psum, "max_consecutive_misses"),
         "safe_holds": u(&psum, "safe_holds"),
+        "protective_stops": stops,
         "stale_torques": u(&psum, "stale_torques"),
         "controller_overruns": u(&csum, "overruns"),
         "controller_skipped": u(&csum, "skipped"),

@@ -290,7 +290,8 @@ fn summarise(
     tracing::info!(
         "reach-controller summary: stopped by {stop_s} after {wall_s:.3} s; {} torques sent to {} \
          plant run(s), {} overruns ({} late states, {} late answers), {} states skipped, {} \
-         refused (safe torque), {} EBP steps ({} refused, {} resets), {} transport errors",
+         refused (safe torque), {} EBP steps ({} refused, {} resets), {} protective stops of the \
+         plant ({} samples of recovery), {} transport errors",
         s.samples,
         s.plants,
         s.overruns,
@@ -301,6 +302,8 @@ fn summarise(
         c.ebp_steps,
         c.ebp_refused,
         c.resets,
+        c.protective_stops,
+        c.recovery_samples,
         s.errors.total()
     );
     tracing::info!(
@@ -333,6 +336,8 @@ fn summarise(
             "ebp_refused": c.ebp_refused,
             "resets": c.resets,
             "rejected": c.rejected,
+            "protective_stops": c.protective_stops,
+            "recovery_samples": c.recovery_samples,
             "transport_errors": {
                 "loan": s.errors.loan, "send": s.errors.send, "receive": s.errors.receive,
                 "notify": s.errors.notify, "wait": s.errors.wait,

@@ -57,6 +57,12 @@ pub fn print_table(moves: &[MoveMetrics]) {
             m.final_error * 1e3,
             m.duration_s
         );
+        if m.lost {
+            println!(
+                "     ^ lost: the plant's protective stop braked the arm and the controller \
+                 recovered it; the figures include the recovery"
+            );
+        }
     }
 }
 

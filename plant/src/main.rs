@@ -10,7 +10,6 @@ use std::process::ExitCode;
 use clap::Parser;
 use reach_ipc::wait::WaitMode;
 
-mod hold;
 mod period;
 mod writer;
 
@@ -88,12 +87,18 @@ pub struct Args {
     #[arg(long, value_name = "N", default_value_t = 2)]
     pub hold_after: u32,
 
-    /// Safe-hold brake stiffness, Nm/rad.
-    #[arg(long, value_name = "KP", default_value_t = 200.0)]
+    /// Protective stop: when any joint turns faster than this (rad/s) the controller has lost the
+    /// arm; the plant brakes it, ignoring the controller, until it has rested for 0.3 s.
+    #[arg(long, value_name = "RAD_S", default_value_t = 20.0)]
+    pub speed_limit: f64,
+
+    /// Brake stiffness of the safe hold and the protective stop, s⁻² (the brake is
+    /// computed-torque on the plant's true model: τ = H (Kp Δq − Kd q̇) + h0).
+    #[arg(long, value_name = "KP", default_value_t = reach_shared::hold::Brake::default().kp)]
     pub brake_kp: f64,
 
-    /// Safe-hold brake damping, Nm·s/rad.
-    #[arg(long, value_name = "KD", default_value_t = 30.0)]
+    /// Brake damping, s⁻¹ (default: critical damping of Kp).
+    #[arg(long, value_name = "KD", default_value_t = reach_shared::hold::Brake::default().kd)]
     pub brake_kd: f64,
 
     /// Pin the real-time thread to this CPU (the log writer stays unpinned).

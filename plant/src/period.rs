@@ -34,9 +34,9 @@ use reach_shared::runner::{PlantOptions, Runner};
 use reach_shared::scenario::Scenario;
 
 use crate::Args;
-use crate::hold::{self, Brake};
 use crate::writer::{self, QUEUE_CAPACITY};
 use reach_ipc::loop_hist::LoopHistograms as Hdr;
+use reach_shared::hold::{Brake, HoldEvent, SafeHold, SpeedLimit};
 
 /// Why the loop stopped.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -56,6 +56,9 @@ pub struct Counts {
     pub hold_periods: u64,
     /// Times the safe hold was entered.
     pub holds: u64,
+    /// Times the protective stop (speed limit) was entered, and the periods it braked.
+    pub protective_stops: u64,
+    pub stop_periods: u64,
     /// Torques that came too late (for an earlier sample, or sent after the deadline), discarded.
     pub stale_torques: u64,
     /// Torques with a foreign plant_id or protocol version, or a NaN/Inf value, discarded.
@@ -118,6 +121,12 @@ pub fn run(a: &Args) -> Result<(), (u8, String)> {
         return Err((
             2,
             "--brake-kp and --brake-kd must be finite and >= 0".into(),
+        ));
+    }
+    if !(a.speed_limit.is_finite() && a.speed_limit > 0.0) {
+        return Err((
+            2,
+            "--speed-limit must be a finite number of rad/s above 0".into(),
         ));
     }
     if !(a.wait_for_controller.is_finite() && a.wait_for_controller >= 0.0) {
@@ -372,9 +381,16 @@ impl Loop<'_, '_> {
         let p = self.period_ns;
         let hb_every = (100_000_000 / p).max(1);
         let t0 = now_ns() + p;
-        let mut last_tau = hold::gravity(&self.runner.state().q, self.runner.payload());
-        let mut silent: u64 = 0;
-        let mut q_hold: Option<[f64; 3]> = None;
+        let mut hold = SafeHold::new(
+            self.brake,
+            self.a.hold_after,
+            SpeedLimit {
+                speed_limit: self.a.speed_limit,
+                ..SpeedLimit::default_at(1.0 / self.runner.dt())
+            },
+            self.runner.state(),
+            self.runner.payload(),
+        );
         let mut last_state = StateSample::ZERO;
         let stop = loop {
             let k = self.runner.sample_index();
@@ -395,58 +411,58 @@ impl Loop<'_, '_> {
                 break Stop::EndOfScenario;
             };
             s.plant_id = self.c.plant_id;
-            if q_hold.is_some() {
+            match hold.monitor(self.runner.state()) {
+                HoldEvent::StopEntered => tracing::warn!(
+                    "a joint passed {} rad/s at sample {k}: protective stop (the controller lost \
+                     the arm; braking until it rests)",
+                    self.a.speed_limit
+                ),
+                HoldEvent::StopReleased => {
+                    tracing::warn!("arm at rest at sample {k}: protective stop released")
+                }
+                _ => {}
+            }
+            if hold.holding() {
                 s.flags |= state_flags::SAFE_HOLD;
+            }
+            if hold.stopped() {
+                s.flags |= state_flags::PROTECTIVE_STOP;
             }
             if let Err(e) = self.publish_state(&mut s) {
                 self.c.errors.count(e);
             }
             last_state = s;
             let got = self.wait_torque(s.seq, s.plant_id, s.send_ns + self.deadline_ns);
-            let (tau, missed) = match got {
-                Some(t) => {
-                    let now = now_ns();
-                    self.t.round_trip.record(now.saturating_sub(s.send_ns));
-                    self.t.uplink.record(t.recv_ns.saturating_sub(s.send_ns));
-                    self.t.downlink.record(now.saturating_sub(t.send_ns));
-                    self.t.infer.record(t.infer_ns as u64);
-                    if let Some(h) = &mut self.hdr {
-                        h.answered(s.send_ns, now, &t);
-                    }
-                    silent = 0;
-                    if q_hold.take().is_some() {
-                        tracing::warn!(
-                            "controller answers again at sample {k}: safe hold released"
-                        );
-                    }
-                    (t.tau, false)
+            let answer = got.map(|t| {
+                let now = now_ns();
+                self.t.round_trip.record(now.saturating_sub(s.send_ns));
+                self.t.uplink.record(t.recv_ns.saturating_sub(s.send_ns));
+                self.t.downlink.record(now.saturating_sub(t.send_ns));
+                self.t.infer.record(t.infer_ns as u64);
+                if let Some(h) = &mut self.hdr {
+                    h.answered(s.send_ns, now, &t);
                 }
-                None => {
-                    self.c.misses += 1;
-                    silent += 1;
-                    self.c.max_consecutive_misses = self.c.max_consecutive_misses.max(silent);
-                    if silent > self.a.hold_after as u64 {
-                        let qh = *q_hold.get_or_insert_with(|| {
-                            self.c.holds += 1;
-                            tracing::warn!(
-                                "controller silent for {silent} periods at sample {k}: safe hold \
-                                 (joint brake around the current position + gravity)"
-                            );
-                            self.runner.state().q
-                        });
-                        self.c.hold_periods += 1;
-                        (
-                            self.brake
-                                .torque(&qh, self.runner.state(), self.runner.payload()),
-                            true,
-                        )
-                    } else {
-                        (last_tau, true)
-                    }
+                t.tau
+            });
+            let (tau, missed, ev) = hold.torque(answer, self.runner.state(), self.runner.payload());
+            match ev {
+                HoldEvent::None | HoldEvent::StopEntered | HoldEvent::StopReleased => {}
+                HoldEvent::Entered { silent } => tracing::warn!(
+                    "controller silent for {silent} periods at sample {k}: safe hold \
+                     (joint brake around the current position + gravity)"
+                ),
+                HoldEvent::Released => {
+                    tracing::warn!("controller answers again at sample {k}: safe hold released")
                 }
-            };
+            }
+            self.c.misses = hold.counts.misses;
+            self.c.max_consecutive_misses = hold.counts.max_consecutive_misses;
+            self.c.holds = hold.counts.holds;
+            self.c.hold_periods = hold.counts.hold_periods;
+            self.c.protective_stops = hold.counts.protective_stops;
+            self.c.stop_periods = hold.counts.stop_periods;
             let row = self.runner.apply(tau, missed);
-            last_tau = row.tau;
+            hold.applied(row.tau);
             self.c.samples += 1;
             if self.prod.enqueue(row).is_err() {
                 self.c.dropped_rows += 1;
@@ -487,7 +503,8 @@ fn summarise(
     let rt = t.round_trip.percentiles();
     tracing::info!(
         "reach-plant summary: stopped by {stop_s}; {} samples ({:.3} s plant time, {:.3} s wall), \
-         {} misses (max {} in a row), {} safe hold(s) over {} periods, {} stale and {} foreign \
+         {} misses (max {} in a row), {} safe hold(s) over {} periods, {} protective stop(s) \
+         over {} periods, {} stale and {} foreign \
          torques, {} late period starts, {} log rows written, {} dropped, {} transport errors",
         c.samples,
         runner.sample_index() as f64 / scenario.rate_hz,
@@ -496,6 +513,8 @@ fn summarise(
         c.max_consecutive_misses,
         c.holds,
         c.hold_periods,
+        c.protective_stops,
+        c.stop_periods,
         c.stale_torques,
         c.foreign_torques,
         c.overruns,
@@ -543,6 +562,8 @@ fn summarise(
             "max_consecutive_misses": c.max_consecutive_misses,
             "safe_holds": c.holds,
             "safe_hold_periods": c.hold_periods,
+            "protective_stops": c.protective_stops,
+            "protective_stop_periods": c.stop_periods,
             "stale_torques": c.stale_torques,
             "foreign_torques": c.foreign_torques,
             "safe_torques": c.safe_torques,

@@ -8,6 +8,7 @@
 use glam::DVec3;
 
 use crate::arm::{Arm, Geometry};
+use crate::hold::Brake;
 use crate::msg::{InvalidState, StateSample, state_flags, torque_flags};
 use crate::rbf::{DIM, EbpError, EbpRates, RbfNetwork};
 use crate::slotine::{SlotineLi, SlotineLiGains};
@@ -21,13 +22,18 @@ pub enum ControllerKind {
     SlotineLi,
 }
 
-/// The network input x = [q, q̇, r − r_d, C] of a state sample.
+/// The network input x = [q, q̇, r − r_d, C] of a state sample, with each q wrapped into
+/// [−π, π]: the training data never leave that range (the workspace keeps |q₁| < 1.5 rad), the
+/// dynamics are 2π-periodic in q, and a joint that wound up after a loss of control must look
+/// the same to the network as the arm it was trained on. Angles already in range pass unchanged
+/// (the same bits), so wrapping changes nothing for a normal run.
 #[inline]
 pub fn network_input(s: &StateSample) -> [f64; DIM] {
+    use crate::math::wrap_angle;
     [
-        s.q[0],
-        s.q[1],
-        s.q[2],
+        wrap_angle(s.q[0]),
+        wrap_angle(s.q[1]),
+        wrap_angle(s.q[2]),
         s.qd[0],
         s.qd[1],
         s.qd[2],
@@ -98,6 +104,10 @@ pub struct Counters {
     pub ebp_steps: u64,
     pub ebp_refused: u64,
     pub resets: u64,
+    /// Protective stops of the plant seen (each resets an adaptive network and starts a
+    /// recovery), and the samples answered by the recovery move.
+    pub protective_stops: u64,
+    pub recovery_samples: u64,
 }
 
 // Built once per controller and never moved on the per-sample path: the size gap is harmless.
@@ -123,6 +133,10 @@ pub struct Controller {
     last_valid_q: Option<[f64; 3]>,
     counters: Counters,
     last_reset: bool,
+    /// The last state was under the plant's protective stop.
+    in_stop: bool,
+    /// Recovering from a protective stop (see [`Controller::compute`]).
+    recovering: bool,
 }
 
 impl Controller {
@@ -164,6 +178,8 @@ impl Controller {
             last_valid_q: None,
             counters: Counters::default(),
             last_reset: false,
+            in_stop: false,
+            recovering: false,
         }
     }
 
@@ -219,9 +235,43 @@ impl Controller {
         }
     }
 
+    /// Recovery after a protective stop. The arm was lost and may be anywhere: wound up, folded,
+    /// on the elbow-up branch the law was never trained on. The recovery brings it back in joint
+    /// space with the plant's computed-torque brake law on the nominal arm ([`Brake::toward`])
+    /// towards the elbow-down solution of the current target, each joint to its nearest turn
+    /// (a wound joint is not unwound), the joint error clamped to ±0.5 rad so that the speed
+    /// stays near Kp·0.5/Kd = 2.5 rad/s, far below the plant's limit. `None` once the arm rests
+    /// within 0.15 rad of it: the law takes over from there (what is left is a small tip error,
+    /// the kind it handles).
+    fn recovery_torque(&self, s: &StateSample) -> Option<[f64; 3]> {
+        let home = crate::arm::inverse_kinematics(DVec3::from_array(s.target)).ok()?;
+        let dq: [f64; 3] = core::array::from_fn(|i| crate::math::wrap_angle(home[i] - s.q[i]));
+        let still = s.qd.iter().all(|v| v.abs() < 0.05);
+        if still && dq.iter().all(|d| d.abs() < 0.15) {
+            return None;
+        }
+        let dq = dq.map(|d| d.clamp(-0.5, 0.5));
+        let js = crate::arm::JointState { q: s.q, qd: s.qd };
+        Some(Brake::default().toward(&Arm::NOMINAL, &dq, &js))
+    }
+
+    /// True while the controller answers with the recovery move after a protective stop.
+    pub fn recovering(&self) -> bool {
+        self.recovering
+    }
+
     /// Torque k for state k (clipped to ±80 Nm).
     pub fn compute(&mut self, s: &StateSample) -> Output {
         self.counters.samples += 1;
+        // The plant stopped the arm because it moved too fast: whatever the network adapted to
+        // led there, so it starts again from the trained model.
+        let stop = s.flags & state_flags::PROTECTIVE_STOP != 0;
+        if stop && !self.in_stop {
+            self.counters.protective_stops += 1;
+            self.reset();
+            self.recovering = true;
+        }
+        self.in_stop = stop;
         let mut flags = if self.last_reset {
             torque_flags::RESET
         } else {
@@ -239,6 +289,19 @@ impl Controller {
             };
         }
         self.last_valid_q = Some(s.q);
+        if self.recovering {
+            if let Some(tau) = self.recovery_torque(s) {
+                self.counters.recovery_samples += 1;
+                // Not the law's torque: nothing to learn from it.
+                self.pair = None;
+                self.last = None;
+                return Output {
+                    tau,
+                    flags: flags | torque_flags::RECOVERING,
+                };
+            }
+            self.recovering = false;
+        }
         let x = network_input(s);
         let tau = match &mut self.law {
             Law::Teacher { model } => {
@@ -277,7 +340,9 @@ impl Controller {
         let Law::Rbf { net, cfg, .. } = &mut self.law else {
             return AdaptOutcome::Skipped;
         };
-        if !s.adapt() || s.flags & (state_flags::PREV_MISSED | state_flags::SAFE_HOLD) != 0 {
+        let not_ours =
+            state_flags::PREV_MISSED | state_flags::SAFE_HOLD | state_flags::PROTECTIVE_STOP;
+        if !s.adapt() || s.flags & not_ours != 0 {
             return AdaptOutcome::Skipped;
         }
         let Some((mut x, tau)) = self.pair.take() else {

@@ -10,6 +10,7 @@ extern crate alloc;
 
 pub mod arm;
 pub mod control;
+pub mod hold;
 pub mod math;
 pub mod msg;
 pub mod rbf;

@@ -29,3 +29,22 @@ pub fn exp(x: f64) -> f64 {
 pub fn ln(x: f64) -> f64 {
     libm::log(x)
 }
+
+/// The angle `x` wrapped into [−π, π]; `x` itself (the same bits) when it is already there.
+#[inline]
+pub fn wrap_angle(x: f64) -> f64 {
+    use core::f64::consts::{PI, TAU};
+    if (-PI..=PI).contains(&x) {
+        x
+    } else {
+        let w = x - TAU * libm::round(x / TAU);
+        // Rounding can leave w a hair outside ±π; the next turn fixes it.
+        if w > PI {
+            w - TAU
+        } else if w < -PI {
+            w + TAU
+        } else {
+            w
+        }
+    }
+}

@@ -23,6 +23,10 @@ pub mod state_flags {
     pub const PREV_MISSED: u32 = 1 << 2;
     /// The plant is in safe hold (controller silent); `tip_acc` is not from a controller torque.
     pub const SAFE_HOLD: u32 = 1 << 3;
+    /// The plant's protective stop is on: a joint passed the speed limit, the plant brakes the
+    /// arm and ignores the controller's torque until the arm has been at rest for a while. The
+    /// controller takes it as "the arm was lost" (an adaptive network is reset).
+    pub const PROTECTIVE_STOP: u32 = 1 << 4;
 }
 
 /// Bits of [`TorqueSample::flags`].
@@ -33,6 +37,9 @@ pub mod torque_flags {
     pub const RESET: u32 = 1 << 1;
     /// The controller adapts.
     pub const ADAPTING: u32 = 1 << 2;
+    /// The controller is recovering from a protective stop: a joint-space move to the target's
+    /// elbow-down configuration, not the control law (see `control::Controller::compute`).
+    pub const RECOVERING: u32 = 1 << 3;
 }
 
 /// State k, plant → controller. Published at t_k; answered by [`TorqueSample`] k.
@@ -143,6 +150,10 @@ impl StateSample {
         self.flags & state_flags::ADAPT != 0
     }
 
+    /// Largest plausible |q| (rad): about 16,000 turns; the angle's f64 resolution there is
+    /// still 1.5e-11 rad.
+    pub const Q_MAX: f64 = 1e5;
+
     /// True when every number in the sample is finite and physically plausible.
     pub fn validate(&self) -> Result<(), InvalidState> {
         let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
@@ -159,8 +170,11 @@ impl StateSample {
             return Err(InvalidState::NotFinite);
         }
         let big = |v: &[f64], lim: f64| v.iter().any(|x| x.abs() > lim);
-        // Generous physical bounds: a few turns, 100 rad/s, 10 m, 1000 m/s².
-        if big(&self.q, 20.0)
+        // Generous physical bounds: 100 rad/s, 10 m, 1000 m/s². Joint angles may wind up (a
+        // joint without a stop can turn many times after a loss of control, and the law, the
+        // physics and the network input are 2π-periodic, see `control::network_input`); only
+        // |q| above Q_MAX (where an f64 angle loses its precision) is absurd.
+        if big(&self.q, Self::Q_MAX)
             || big(&self.qd, 100.0)
             || big(&self.tip, 10.0)
             || big(&self.target, 10.0)

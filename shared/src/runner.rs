@@ -268,6 +268,10 @@ pub struct MoveMetrics {
     pub duration_s: f64,
     /// Largest |τ_i| applied, Nm.
     pub max_torque: f64,
+    /// The controller lost the arm during this move: the plant's protective stop braked it (see
+    /// `hold`), and the figures include the recovery. Only the in-process simulation knows it
+    /// (the log has no column for it); rows alone leave it false.
+    pub lost: bool,
 }
 
 /// Computes [`MoveMetrics`] row by row (no need to hold the log).
@@ -330,6 +334,7 @@ impl MoveTracker {
                     path_deviation: 0.0,
                     duration_s: 0.0,
                     max_torque: 0.0,
+                    lost: false,
                 },
                 t0: row.t,
                 t10: None,

@@ -4,7 +4,9 @@
 //! compute, apply, adapt), so a daemon run without deadline misses logs the same bits.
 
 use crate::control::Controller;
+use crate::hold::{Brake, HoldEvent, SafeHold, SpeedLimit};
 use crate::log::LogRow;
+use crate::msg::{state_flags, torque_flags};
 use crate::runner::{MoveMetrics, MoveTracker, PlantOptions, Runner};
 use crate::scenario::Scenario;
 
@@ -25,15 +27,44 @@ pub fn simulate<E>(
 ) -> Result<SimResult, E> {
     let mut runner = Runner::new(scenario.clone(), opts);
     let mut tracker = MoveTracker::new();
-    while let Some(s) = runner.observe() {
+    // The plant daemon's miss policy and speed monitor with its defaults (`reach-plant
+    // --hold-after 2`, 20 rad/s): a state the controller refuses is answered with SAFE_TORQUE,
+    // which the plant does not apply.
+    let mut hold = SafeHold::new(
+        Brake::default(),
+        2,
+        SpeedLimit::default_at(scenario.rate_hz),
+        runner.state(),
+        runner.payload(),
+    );
+    let mut lost_moves: Vec<u32> = Vec::new();
+    while let Some(mut s) = runner.observe() {
+        if hold.monitor(runner.state()) == HoldEvent::StopEntered {
+            lost_moves.push(s.move_index);
+        }
+        if hold.holding() {
+            s.flags |= state_flags::SAFE_HOLD;
+        }
+        if hold.stopped() {
+            s.flags |= state_flags::PROTECTIVE_STOP;
+        }
         let out = ctrl.compute(&s);
-        let row = runner.apply(out.tau, false);
+        let answer = (out.flags & torque_flags::SAFE_TORQUE == 0).then_some(out.tau);
+        let (tau, missed, _) = hold.torque(answer, runner.state(), runner.payload());
+        let row = runner.apply(tau, missed);
+        hold.applied(row.tau);
         ctrl.adapt(&s);
         tracker.push(&row);
         on_row(&row)?;
     }
+    let mut moves = tracker.finish();
+    for i in lost_moves {
+        if let Some(m) = moves.get_mut(i as usize) {
+            m.lost = true;
+        }
+    }
     Ok(SimResult {
-        moves: tracker.finish(),
+        moves,
         samples: runner.sample_index(),
         sim_time_s: runner.sample_index() as f64 * runner.dt(),
     })

@@ -310,7 +310,6 @@ pub enum Source {
 
 /// Classifies each row of a log from a teacher-controlled run (default brake gains).
 pub fn classify(rows: &[reach_shared::log::LogRow]) -> Vec<Source> {
-    use reach_shared::arm::{Arm, Geometry};
     use reach_shared::control::Controller;
     use reach_shared::msg::StateSample;
     let mut teacher = Controller::teacher();
@@ -328,12 +327,8 @@ pub fn classify(rows: &[reach_shared::log::LogRow]) -> Vec<Source> {
         };
         let answered = reach_shared::teacher::clip(teacher.compute(&s).tau);
         let brake = |qh: [f64; 3]| {
-            let g = Arm::with_payload(r.payload)
-                .gravity(&Geometry::new(&r.q))
-                .to_array();
-            reach_shared::teacher::clip(core::array::from_fn(|j| {
-                200.0 * (qh[j] - r.q[j]) - 30.0 * r.qd[j] + g[j]
-            }))
+            let js = reach_shared::arm::JointState { q: r.q, qd: r.qd };
+            reach_shared::hold::Brake::default().torque(&qh, &js, r.payload)
         };
         let src = if r.tau == answered {
             q_hold = None;
