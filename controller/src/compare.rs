@@ -15,7 +15,7 @@ use reach_shared::slotine::SlotineLiGains;
 use serde::Serialize;
 
 use crate::AdaptArgs;
-use crate::train::validate::{median, random_moves, worst};
+use crate::train::validate::{final_mm, median, random_moves, worst};
 
 /// Flags of `compare`.
 #[derive(Debug, clap::Args)]
@@ -67,6 +67,8 @@ pub struct Row {
     pub path_median_mm: f64,
     pub path_worst_mm: f64,
     pub overshoot_worst_mm: f64,
+    /// Moves the plant's protective stop had to catch.
+    pub lost: usize,
 }
 
 fn run_one(sc: &Scenario, which: usize, net: &Model, cfg: AdaptConfig, noise: f64) -> MoveMetrics {
@@ -132,7 +134,7 @@ pub fn main(a: CompareArgs) -> ExitCode {
                     sc.start, m.target, m.damping
                 );
                 for res in &results {
-                    print!(" {:.3}", res[i].final_error * 1e3);
+                    print!(" {:.3}", final_mm(&res[i]));
                 }
                 println!();
             }
@@ -143,7 +145,7 @@ pub fn main(a: CompareArgs) -> ExitCode {
                 .zip(&results[0])
                 .map(|(m, t)| (m.rise_s / t.rise_s - 1.0).abs())
                 .collect();
-            let finals: Vec<f64> = res.iter().map(|m| m.final_error * 1e3).collect();
+            let finals: Vec<f64> = res.iter().map(final_mm).collect();
             let paths: Vec<f64> = res.iter().map(|m| m.path_deviation * 1e3).collect();
             let overs: Vec<f64> = res.iter().map(|m| m.overshoot * 1e3).collect();
             rows.push(Row {
@@ -157,6 +159,7 @@ pub fn main(a: CompareArgs) -> ExitCode {
                 path_median_mm: median(paths.clone()),
                 path_worst_mm: worst(paths.iter().copied()),
                 overshoot_worst_mm: worst(overs.iter().copied()),
+                lost: res.iter().filter(|m| m.lost).count(),
             });
         }
     }
@@ -168,12 +171,12 @@ pub fn main(a: CompareArgs) -> ExitCode {
         return ExitCode::SUCCESS;
     }
     println!(
-        "| payload | controller | final median / worst (mm) | rise vs teacher, median / worst | path median / worst (mm) | overshoot worst (mm) |"
+        "| payload | controller | final median / worst (mm) | rise vs teacher, median / worst | path median / worst (mm) | overshoot worst (mm) | lost |"
     );
-    println!("|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|");
     for r in &rows {
         println!(
-            "| {} kg | {} | {:.3} / {:.3} | {:.1} % / {:.1} % | {:.2} / {:.2} | {:.3} |",
+            "| {} kg | {} | {:.3} / {:.3} | {:.1} % / {:.1} % | {:.2} / {:.2} | {:.3} | {} |",
             r.payload_kg,
             r.controller,
             r.final_median_mm,
@@ -182,11 +185,13 @@ pub fn main(a: CompareArgs) -> ExitCode {
             r.rise_rel_worst * 100.0,
             r.path_median_mm,
             r.path_worst_mm,
-            r.overshoot_worst_mm
+            r.overshoot_worst_mm,
+            r.lost
         );
     }
     println!(
-        "{} seeded random moves from rest (seed {}), C in [450, 850], sensor noise {} m/s²",
+        "{} seeded random moves from rest (seed {}), C in [450, 850], sensor noise {} m/s²; \
+         lost: moves where the plant's protective stop caught the arm (final error counted as inf)",
         a.moves, a.seed, a.sensor_noise
     );
     ExitCode::SUCCESS

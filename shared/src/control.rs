@@ -57,12 +57,15 @@ pub struct AdaptConfig {
 
 impl Default for AdaptConfig {
     fn default() -> Self {
-        // Chosen by measurement (docs/adaptation.md): weights and bias at 2e-3 adapt to 1 kg within
-        // the first move; centers and γ above ~1e-5 destabilise the loop, so they move slowly.
+        // Chosen by measurement for the shipped model (docs/adaptation.md): weights and bias at
+        // 1.25e-4 adapt to 1–2 kg within the first move and survive randomized pick-and-place;
+        // the rate scales with how many centers one sample touches, so a model with narrower
+        // kernels (larger γ) or fewer centers wants more (2e-3 suited the earlier γ = 0.05,
+        // N = 4248 model). Centers and γ above ~1e-5 destabilise the loop, so they move slowly.
         AdaptConfig {
             rates: EbpRates {
-                weights: 2e-3,
-                bias: 2e-3,
+                weights: 1.25e-4,
+                bias: 1.25e-4,
                 centers: 1e-6,
                 gamma: 1e-6,
                 max_step: 0.05,

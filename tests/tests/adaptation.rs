@@ -1,5 +1,6 @@
 //! The shipped model, in-process: frozen it misses under an unknown payload; adapting (EBP with
-//! input reassignment) it reaches, and the pick-and-place cycle places within 1 mm.
+//! input reassignment) it reaches, and the pick-and-place cycle places and ends within 1 mm, also
+//! ten cycles back to back without the errors growing.
 
 use std::path::PathBuf;
 
@@ -46,16 +47,41 @@ fn pick_and_place_places_within_a_millimetre_with_noise() {
         let lim = if noise > 0.0 { 2e-3 } else { 1e-3 };
         assert!(m[3].final_error < lim, "noise {noise}, place: {:?}", m[3]);
         assert!(m[3].overshoot < 0.5e-3, "noise {noise}, place: {:?}", m[3]);
-        // The first free reach and the free reach after the release. Measured with the shipped
-        // model and rates: 1.2 mm and 1.1 mm overshoot after the release (issue 4 asks for
-        // < 1 mm and none; docs/adaptation.md) — checked here at what is reached, 2 mm.
+        // The first free reach and the free reach after the release: the issue's < 1 mm at the
+        // end (2 mm with noise) and no overshoot (below 0.1 mm).
         for i in [0, 4] {
             assert!(
-                m[i].final_error < 2e-3,
+                m[i].final_error < lim,
                 "noise {noise}, move {i}: {:?}",
                 m[i]
             );
-            assert!(m[i].overshoot < 2e-3, "noise {noise}, move {i}: {:?}", m[i]);
+            assert!(m[i].overshoot < 1e-4, "noise {noise}, move {i}: {:?}", m[i]);
         }
     }
+}
+
+#[test]
+fn ten_pick_and_place_cycles_back_to_back_do_not_grow() {
+    let sc = Scenario::load(&root().join("scenarios/pick-and-place-10.toml")).unwrap();
+    let m = run("pick-and-place-10.toml", true, 0.0);
+    assert_eq!(m.len(), sc.moves.len());
+    // Every move that ends at its target (not a waypoint passed at 50 mm): below 1 mm, no
+    // overshoot, nothing lost.
+    let ends: Vec<usize> = (0..m.len())
+        .filter(|&i| sc.moves[i].switch_within_m == 0.0)
+        .collect();
+    assert!(ends.len() >= 30, "{} end moves", ends.len());
+    for &i in &ends {
+        assert!(!m[i].lost, "move {i} lost: {:?}", m[i]);
+        assert!(m[i].final_error < 1e-3, "move {i}: {:?}", m[i]);
+        assert!(m[i].overshoot < 1e-4, "move {i}: {:?}", m[i]);
+    }
+    // No growth: the last third of the run is no worse than the first third (plus 0.05 mm).
+    let third = ends.len() / 3;
+    let worst = |ix: &[usize]| ix.iter().map(|&i| m[i].final_error).fold(0.0, f64::max);
+    let (first, last) = (worst(&ends[..third]), worst(&ends[ends.len() - third..]));
+    assert!(
+        last <= first + 5e-5,
+        "errors grow: first third {first}, last third {last}"
+    );
 }

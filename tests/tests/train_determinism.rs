@@ -30,6 +30,8 @@ fn train_is_bit_for_bit_repeatable_across_thread_counts() {
                 "1",
                 "--dagger-moves",
                 "6",
+                "--dagger-long",
+                "2",
                 "--seed",
                 "3",
                 "--out",

@@ -128,6 +128,9 @@ pub struct Overrides {
     pub dagger_moves: Option<usize>,
     #[arg(long)]
     pub dagger_stride: Option<usize>,
+    /// Extra DAgger moves per round longer than 0.8 m.
+    #[arg(long)]
+    pub dagger_long: Option<usize>,
 }
 
 impl Overrides {
@@ -145,6 +148,7 @@ impl Overrides {
         rc.dagger_rounds = self.dagger_rounds.unwrap_or(rc.dagger_rounds);
         rc.dagger_moves = self.dagger_moves.unwrap_or(rc.dagger_moves);
         rc.dagger_stride = self.dagger_stride.unwrap_or(rc.dagger_stride);
+        rc.dagger_long = self.dagger_long.unwrap_or(rc.dagger_long);
     }
 }
 
@@ -176,6 +180,8 @@ pub struct RecipeConfig {
     pub dagger_rounds: usize,
     pub dagger_moves: usize,
     pub dagger_stride: usize,
+    /// Extra long moves (> 0.8 m) per DAgger round.
+    pub dagger_long: usize,
 }
 
 pub fn recipe(r: Recipe, seed: u64) -> RecipeConfig {
@@ -196,9 +202,11 @@ pub fn recipe(r: Recipe, seed: u64) -> RecipeConfig {
             dagger_rounds: 0,
             dagger_moves: 0,
             dagger_stride: 1,
+            dagger_long: 0,
         },
-        // The shipped recipe (docs/learning.md, variant G): samples spread over 25× more moves
-        // than the paper's, ε = 0.005 for end accuracy, and six DAgger rounds.
+        // The shipped recipe (docs/learning.md, variant I): samples spread over 25× more moves
+        // than the paper's, ε = 0.005 for end accuracy, wide kernels (γ = 0.02) on 20k picks,
+        // and eight DAgger rounds with 200 extra long moves each (the ones the network lost).
         Recipe::Default => RecipeConfig {
             generation: GenConfig {
                 samples: 1_000_000,
@@ -207,16 +215,17 @@ pub fn recipe(r: Recipe, seed: u64) -> RecipeConfig {
                 ..GenConfig::default()
             },
             fit: FitConfig {
-                train_size: 15_000,
-                gamma: 0.05,
+                train_size: 20_000,
+                gamma: 0.02,
                 epsilon: 0.005,
                 c: 100.0,
                 seed,
                 ..FitConfig::default()
             },
-            dagger_rounds: 6,
+            dagger_rounds: 8,
             dagger_moves: 600,
             dagger_stride: 20,
+            dagger_long: 200,
         },
     }
 }
@@ -338,6 +347,9 @@ pub fn run_recipe(rc: &RecipeConfig, progress: bool) -> Model {
     meta.insert("recipe_stride".into(), generation.stride.to_string());
     meta.insert("dagger_rounds".into(), rc.dagger_rounds.to_string());
     meta.insert("dagger_moves".into(), rc.dagger_moves.to_string());
+    if rc.dagger_long > 0 {
+        meta.insert("dagger_long".into(), rc.dagger_long.to_string());
+    }
     meta.insert("recipe_perturb".into(), generation.perturb.to_string());
     meta.insert(
         "recipe_fresh_start".into(),
@@ -354,6 +366,7 @@ pub fn run_recipe(rc: &RecipeConfig, progress: bool) -> Model {
             &net,
             rc.fit.seed.wrapping_add(1000 + round as u64),
             rc.dagger_moves,
+            rc.dagger_long,
             rc.dagger_stride,
         );
         agg.extend(&extra);
@@ -407,6 +420,9 @@ fn print_validation(rows: &[validate::Compared], s: &validate::Summary) {
             r.teacher.rise_s,
             r.teacher.path_deviation * 1e3
         );
+        if r.net.lost {
+            println!("    ^ lost (protective stop, then recovered): counted as not reached");
+        }
     }
     println!(
         "{} moves: {} below 2.5 mm; final median {:.3} mm, worst {:.3} mm; worst |rise - teacher| {:.2} %; \

@@ -65,6 +65,16 @@ pub struct Summary {
     pub teacher_worst_path_mm: f64,
 }
 
+/// The final error in mm for the tables. A move the network lost (the plant's protective stop
+/// caught it, the recovery finished it) did not reach, whatever its final error: infinite.
+pub fn final_mm(m: &MoveMetrics) -> f64 {
+    if m.lost {
+        f64::INFINITY
+    } else {
+        m.final_error * 1e3
+    }
+}
+
 /// The median (upper one for an even count), NaN for no values.
 pub fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(|a, b| a.total_cmp(b));
@@ -101,13 +111,13 @@ pub fn compare(net: &RbfNetwork, moves: &[Scenario]) -> (Vec<Compared>, Summary)
             }
         })
         .collect();
-    let finals: Vec<f64> = rows.iter().map(|r| r.net.final_error * 1e3).collect();
+    let finals: Vec<f64> = rows.iter().map(|r| final_mm(&r.net)).collect();
     let worst = |f: &dyn Fn(&Compared) -> f64| worst(rows.iter().map(f));
     let s = Summary {
         moves: rows.len(),
         reached_2_5mm: finals.iter().filter(|f| **f < 2.5).count(),
         median_final_mm: median(finals.clone()),
-        worst_final_mm: worst(&|r| r.net.final_error * 1e3),
+        worst_final_mm: worst(&|r| final_mm(&r.net)),
         worst_rise_rel: worst(&|r| r.rise_rel.abs()),
         worst_overshoot_mm: worst(&|r| r.net.overshoot * 1e3),
         worst_path_mm: worst(&|r| r.net.path_deviation * 1e3),
@@ -116,10 +126,48 @@ pub fn compare(net: &RbfNetwork, moves: &[Scenario]) -> (Vec<Compared>, Summary)
     (rows, s)
 }
 
-/// DAgger: the network drives `moves` random moves from rest; every `stride`-th state it visits
-/// is labelled with the teacher's torque (nominal arm) and returned.
-pub fn dagger_round(net: &RbfNetwork, seed: u64, moves: usize, stride: usize) -> Dataset {
-    let scenarios = random_moves(seed, moves, 0.0, 8.0);
+/// Seeded random moves from rest whose straight-line distance is at least `min_dist` m
+/// (rejection sampling from the same start/target distribution as [`random_moves`]).
+pub fn long_moves(seed: u64, n: usize, min_dist: f64, timeout_s: f64) -> Vec<Scenario> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut out = Vec::with_capacity(n);
+    while out.len() < n {
+        let start = workspace::sample(|| rng.random::<f64>());
+        let (target, c) = random_move(&mut rng);
+        if (target - start).length() < min_dist {
+            continue;
+        }
+        out.push(Scenario {
+            rate_hz: 1000.0,
+            start: start.to_array(),
+            adapt: false,
+            moves: vec![Move {
+                target: target.to_array(),
+                damping: c,
+                payload_kg: 0.0,
+                switch_within_m: 0.0,
+                timeout_s,
+            }],
+        });
+    }
+    out
+}
+
+/// Distance above which a DAgger move counts as long (the moves where the teacher saturates).
+pub const LONG_MOVE_M: f64 = 0.8;
+
+/// DAgger: the network drives `moves` random moves from rest, plus `long` moves longer than
+/// [`LONG_MOVE_M`] (rare in the uniform draw, and the ones the network loses); every `stride`-th
+/// state it visits is labelled with the teacher's torque (nominal arm) and returned.
+pub fn dagger_round(
+    net: &RbfNetwork,
+    seed: u64,
+    moves: usize,
+    long: usize,
+    stride: usize,
+) -> Dataset {
+    let mut scenarios = random_moves(seed, moves, 0.0, 8.0);
+    scenarios.extend(long_moves(seed ^ 0x10_4e, long, LONG_MOVE_M, 8.0));
     let parts: Vec<Dataset> = scenarios
         .par_iter()
         .enumerate()
