@@ -318,6 +318,17 @@ pub fn main(a: SoakArgs) -> ExitCode {
     }
 }
 
+/// Generates the run's plan and writes it to `OUT/scenario.toml` (creating `OUT`).
+fn write_plan(a: &SoakArgs) -> Result<(plan::Plan, PathBuf), String> {
+    std::fs::create_dir_all(&a.out)
+        .map_err(|e| format!("cannot create --out {}: {e}", a.out.display()))?;
+    let plan = plan::generate(a.rate, a.duration, a.seed);
+    let scen_path = a.out.join("scenario.toml");
+    std::fs::write(&scen_path, plan.scenario.to_toml())
+        .map_err(|e| format!("cannot write {}: {e}", scen_path.display()))?;
+    Ok((plan, scen_path))
+}
+
 fn run(a: &SoakArgs) -> Result<bool, String> {
     if !(a.rate.is_finite() && (10.0..=10_000.0).contains(&a.rate)) {
         return Err(format!("--rate {} must be in [10, 10000] Hz", a.rate));
@@ -337,6 +348,19 @@ fn run(a: &SoakArgs) -> Result<bool, String> {
         ));
     }
     reach_shared::model::Model::load(&a.model).map_err(|e| e.to_string())?;
+    if a.plan_only {
+        let (plan, scen_path) = write_plan(a)?;
+        println!(
+            "reach-bench soak: {} cycles ({} moves) planned for {:.0} s at {} Hz, seed {}: {}",
+            plan.cycles.len(),
+            plan.scenario.moves.len(),
+            a.duration,
+            a.rate,
+            a.seed,
+            scen_path.display()
+        );
+        return Ok(true);
+    }
     let bin_dir = match &a.bin_dir {
         Some(d) => d.clone(),
         None => std::env::current_exe()
@@ -366,22 +390,7 @@ fn run(a: &SoakArgs) -> Result<bool, String> {
     reach_ipc::signal::install().map_err(|e| format!("cannot install signal handlers: {e}"))?;
 
     // The scenario.
-    let plan = plan::generate(a.rate, a.duration, a.seed);
-    let scen_path = a.out.join("scenario.toml");
-    std::fs::write(&scen_path, plan.scenario.to_toml())
-        .map_err(|e| format!("cannot write {}: {e}", scen_path.display()))?;
-    if a.plan_only {
-        println!(
-            "reach-bench soak: {} cycles ({} moves) planned for {:.0} s at {} Hz, seed {}: {}",
-            plan.cycles.len(),
-            plan.scenario.moves.len(),
-            a.duration,
-            a.rate,
-            a.seed,
-            scen_path.display()
-        );
-        return Ok(true);
-    }
+    let (plan, scen_path) = write_plan(a)?;
     let log_path = a.out.join("plant.csv");
     let psum_path = a.out.join("plant.json");
     let csum_path = a.out.join("controller.json");

@@ -166,3 +166,41 @@ fn soak_threshold_failure_exits_nonzero() {
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("nonexistent"));
 }
+
+#[test]
+fn soak_plan_only_writes_the_plan_and_starts_nothing() {
+    let (_, _, bench) = bins();
+    let dir = TempDir::new("soakplan");
+    let out = dir.path("out");
+    let model = workspace_root().join("models/default.safetensors");
+    let args = |seed: &'static str| {
+        vec![
+            "soak".to_string(),
+            "--duration".into(),
+            "10m".into(),
+            "--model".into(),
+            model.to_str().unwrap().into(),
+            "--out".into(),
+            out.to_str().unwrap().into(),
+            "--seed".into(),
+            seed.into(),
+            "--plan-only".into(),
+            // No daemons are needed for the plan.
+            "--bin-dir".into(),
+            "/nonexistent".into(),
+        ]
+    };
+    let run = |seed| {
+        let a = args(seed);
+        let refs: Vec<&str> = a.iter().map(String::as_str).collect();
+        let o = output(&bench, &refs);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        std::fs::read_to_string(out.join("scenario.toml")).unwrap()
+    };
+    let (a, b, c) = (run("4"), run("4"), run("5"));
+    assert_eq!(a, b, "the plan is a function of the seed");
+    assert_ne!(a, c);
+    let sc = reach_shared::scenario::Scenario::parse(&a).unwrap();
+    assert!(sc.adapt && sc.moves.len() > 300, "{} moves", sc.moves.len());
+    assert!(!out.join("plant.csv").exists() && !out.join("soak.json").exists());
+}
