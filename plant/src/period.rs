@@ -36,7 +36,7 @@ use reach_shared::scenario::Scenario;
 use crate::Args;
 use crate::writer::{self, QUEUE_CAPACITY};
 use reach_ipc::loop_hist::LoopHistograms as Hdr;
-use reach_shared::hold::{Brake, HoldEvent, SafeHold, SpeedLimit};
+use reach_shared::hold::{Brake, HoldCounts, HoldEvent, SafeHold, SpeedLimit};
 
 /// Why the loop stopped.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -49,16 +49,8 @@ pub enum Stop {
 #[derive(Debug, Clone, Copy, Default)]
 pub struct Counts {
     pub samples: u64,
-    /// Periods whose torque did not arrive by the deadline.
-    pub misses: u64,
-    pub max_consecutive_misses: u64,
-    /// Periods applied with the safe-hold brake (a subset of the misses).
-    pub hold_periods: u64,
-    /// Times the safe hold was entered.
-    pub holds: u64,
-    /// Times the protective stop (speed limit) was entered, and the periods it braked.
-    pub protective_stops: u64,
-    pub stop_periods: u64,
+    /// Misses, safe holds and protective stops, as counted by the shared miss policy.
+    pub hold: HoldCounts,
     /// Torques that came too late (for an earlier sample, or sent after the deadline), discarded.
     pub stale_torques: u64,
     /// Torques with a foreign plant_id or protocol version, or a NaN/Inf value, discarded.
@@ -352,7 +344,7 @@ impl Loop<'_, '_> {
             id: self.c.plant_id,
             time_ns: now_ns(),
             samples: self.c.samples,
-            misses: self.c.misses,
+            misses: self.c.hold.misses,
             rejected: 0,
             role: 0,
             version: PROTOCOL_VERSION,
@@ -455,12 +447,7 @@ impl Loop<'_, '_> {
                     tracing::warn!("controller answers again at sample {k}: safe hold released")
                 }
             }
-            self.c.misses = hold.counts.misses;
-            self.c.max_consecutive_misses = hold.counts.max_consecutive_misses;
-            self.c.holds = hold.counts.holds;
-            self.c.hold_periods = hold.counts.hold_periods;
-            self.c.protective_stops = hold.counts.protective_stops;
-            self.c.stop_periods = hold.counts.stop_periods;
+            self.c.hold = hold.counts;
             let row = self.runner.apply(tau, missed);
             hold.applied(row.tau);
             self.c.samples += 1;
@@ -509,12 +496,12 @@ fn summarise(
         c.samples,
         runner.sample_index() as f64 / scenario.rate_hz,
         wall_s,
-        c.misses,
-        c.max_consecutive_misses,
-        c.holds,
-        c.hold_periods,
-        c.protective_stops,
-        c.stop_periods,
+        c.hold.misses,
+        c.hold.max_consecutive_misses,
+        c.hold.holds,
+        c.hold.hold_periods,
+        c.hold.protective_stops,
+        c.hold.stop_periods,
         c.stale_torques,
         c.foreign_torques,
         c.overruns,
@@ -558,12 +545,12 @@ fn summarise(
             "samples": c.samples,
             "plant_time_s": runner.sample_index() as f64 / scenario.rate_hz,
             "wall_s": wall_s,
-            "misses": c.misses,
-            "max_consecutive_misses": c.max_consecutive_misses,
-            "safe_holds": c.holds,
-            "safe_hold_periods": c.hold_periods,
-            "protective_stops": c.protective_stops,
-            "protective_stop_periods": c.stop_periods,
+            "misses": c.hold.misses,
+            "max_consecutive_misses": c.hold.max_consecutive_misses,
+            "safe_holds": c.hold.holds,
+            "safe_hold_periods": c.hold.hold_periods,
+            "protective_stops": c.hold.protective_stops,
+            "protective_stop_periods": c.hold.stop_periods,
             "stale_torques": c.stale_torques,
             "foreign_torques": c.foreign_torques,
             "safe_torques": c.safe_torques,

@@ -29,18 +29,25 @@ pub enum ControllerKind {
 /// (the same bits), so wrapping changes nothing for a normal run.
 #[inline]
 pub fn network_input(s: &StateSample) -> [f64; DIM] {
+    let e = core::array::from_fn(|i| s.tip[i] - s.target[i]);
+    input_vector(&s.q, &s.qd, e, s.damping)
+}
+
+/// x = [wrap(q), q̇, e, C] from its parts (see [`network_input`]); the training data use it too.
+#[inline]
+pub fn input_vector(q: &[f64; 3], qd: &[f64; 3], e: [f64; 3], damping: f64) -> [f64; DIM] {
     use crate::math::wrap_angle;
     [
-        wrap_angle(s.q[0]),
-        wrap_angle(s.q[1]),
-        wrap_angle(s.q[2]),
-        s.qd[0],
-        s.qd[1],
-        s.qd[2],
-        s.tip[0] - s.target[0],
-        s.tip[1] - s.target[1],
-        s.tip[2] - s.target[2],
-        s.damping,
+        wrap_angle(q[0]),
+        wrap_angle(q[1]),
+        wrap_angle(q[2]),
+        qd[0],
+        qd[1],
+        qd[2],
+        e[0],
+        e[1],
+        e[2],
+        damping,
     ]
 }
 

@@ -136,8 +136,6 @@ fn badinput_logs_and_summaries_are_complete_on_every_exit_path() {
 
 #[test]
 fn badinput_plant_does_not_apply_bad_torques() {
-    use reach_ipc::iceoryx2::port::update_connections::UpdateConnections;
-    use reach_ipc::transport::{self, ControllerPorts, Services, publish, receive_newest};
     use reach_shared::msg::{PROTOCOL_VERSION, TorqueSample};
     let _g = serial();
     let dir = TempDir::new("badtorque");
@@ -148,10 +146,7 @@ fn badinput_plant_does_not_apply_bad_torques() {
     let (log, sum) = (dir.path("p.csv"), dir.path("p.json"));
 
     // This test is the controller: it answers every state, but with bad torques in turns.
-    let cfg = transport::config(&pfx, None).unwrap();
-    let (node, _) = transport::open_node("fake-controller", &cfg).unwrap();
-    let services = Services::open(&node, transport::Names::new(&pfx).unwrap()).unwrap();
-    let ports = ControllerPorts::open(&services).unwrap();
+    let fake = FakeController::open(&pfx);
     let mut p = Proc::spawn(
         "plant",
         &plant,
@@ -162,9 +157,7 @@ fn badinput_plant_does_not_apply_bad_torques() {
     let (mut answered, mut bad) = (0u64, 0u64);
     while p.running() {
         assert!(Instant::now() < deadline, "plant never finished");
-        ports.torque.update_connections().unwrap();
-        let Ok((Some(st), _)) = receive_newest(&ports.state) else {
-            std::thread::sleep(Duration::from_micros(100));
+        let Some(st) = fake.poll() else {
             continue;
         };
         if st.flags & reach_shared::msg::state_flags::LAST != 0 {
@@ -201,8 +194,7 @@ fn badinput_plant_does_not_apply_bad_torques() {
             version: PROTOCOL_VERSION,
             ..TorqueSample::ZERO
         };
-        publish(&ports.torque, t).unwrap();
-        ports.torque_notifier.notify().unwrap();
+        fake.answer(t);
     }
     let st = p.wait_until(deadline);
     assert!(st.success(), "plant: {st}\n{}", p.stderr_text());
@@ -217,10 +209,7 @@ fn badinput_plant_does_not_apply_bad_torques() {
     assert!(sm["safe_torques"].as_u64().unwrap() > 0, "{sm}");
     // An absurd but finite torque is clipped to ±80 Nm.
     assert!(rows.iter().all(|r| r.tau.iter().all(|t| t.abs() <= 80.0)));
-    drop(ports);
-    drop(services);
-    drop(node);
-    transport::release_domain(&cfg);
+    fake.close();
     let left = leftovers(&pfx);
     assert!(left.is_empty(), "{left:?}");
 }

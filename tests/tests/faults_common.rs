@@ -347,3 +347,61 @@ pub fn classify(rows: &[reach_shared::log::LogRow]) -> Vec<Source> {
     }
     out
 }
+
+/// A controller played by the test itself on the plant's iceoryx2 services (to send what a real
+/// controller never would).
+pub struct FakeController {
+    pub ports: reach_ipc::transport::ControllerPorts,
+    services: reach_ipc::transport::Services,
+    node: reach_ipc::iceoryx2::prelude::Node<reach_ipc::transport::Svc>,
+    cfg: reach_ipc::iceoryx2::prelude::Config,
+}
+
+impl FakeController {
+    pub fn open(pfx: &str) -> Self {
+        use reach_ipc::transport::{self, ControllerPorts, Services};
+        let cfg = transport::config(pfx, None).unwrap();
+        let (node, _) = transport::open_node("fake-controller", &cfg).unwrap();
+        let services = Services::open(&node, transport::Names::new(pfx).unwrap()).unwrap();
+        let ports = ControllerPorts::open(&services).unwrap();
+        FakeController {
+            ports,
+            services,
+            node,
+            cfg,
+        }
+    }
+
+    /// The newest state, if one arrived (after a short sleep when none did).
+    pub fn poll(&self) -> Option<reach_shared::msg::StateSample> {
+        use reach_ipc::iceoryx2::port::update_connections::UpdateConnections;
+        self.ports.torque.update_connections().unwrap();
+        match reach_ipc::transport::receive_newest(&self.ports.state) {
+            Ok((Some(st), _)) => Some(st),
+            _ => {
+                std::thread::sleep(Duration::from_micros(100));
+                None
+            }
+        }
+    }
+
+    /// Publishes `t` and wakes the plant.
+    pub fn answer(&self, t: reach_shared::msg::TorqueSample) {
+        reach_ipc::transport::publish(&self.ports.torque, t).unwrap();
+        self.ports.torque_notifier.notify().unwrap();
+    }
+
+    /// Closes the ports, services and node, and releases the domain's shared files.
+    pub fn close(self) {
+        let FakeController {
+            ports,
+            services,
+            node,
+            cfg,
+        } = self;
+        drop(ports);
+        drop(services);
+        drop(node);
+        reach_ipc::transport::release_domain(&cfg);
+    }
+}

@@ -20,8 +20,6 @@ fn s(p: &std::path::Path) -> &str {
 
 #[test]
 fn faults_lost_arm_is_stopped_by_the_plant() {
-    use reach_ipc::iceoryx2::port::update_connections::UpdateConnections;
-    use reach_ipc::transport::{self, ControllerPorts, Services, publish, receive_newest};
     use reach_shared::msg::{PROTOCOL_VERSION, TorqueSample, state_flags};
     let _g = serial();
     let dir = TempDir::new("lostarm");
@@ -31,10 +29,7 @@ fn faults_lost_arm_is_stopped_by_the_plant() {
     let scen = dir.write("s.toml", SCEN);
     let (log, sum) = (dir.path("p.csv"), dir.path("p.json"));
 
-    let cfg = transport::config(&pfx, None).unwrap();
-    let (node, _) = transport::open_node("fake-controller", &cfg).unwrap();
-    let services = Services::open(&node, transport::Names::new(&pfx).unwrap()).unwrap();
-    let ports = ControllerPorts::open(&services).unwrap();
+    let fake = FakeController::open(&pfx);
     let mut args = plant_args(s(&scen), s(&log), s(&sum), &pfx);
     // A generous deadline: this test is about the arm, not about timing.
     args.extend(["--deadline-us", "4000"]);
@@ -43,9 +38,7 @@ fn faults_lost_arm_is_stopped_by_the_plant() {
     let (mut flagged, mut answered) = (0u64, 0u64);
     while p.running() {
         assert!(Instant::now() < deadline, "plant never finished");
-        ports.torque.update_connections().unwrap();
-        let Ok((Some(st), _)) = receive_newest(&ports.state) else {
-            std::thread::sleep(Duration::from_micros(100));
+        let Some(st) = fake.poll() else {
             continue;
         };
         if st.flags & state_flags::LAST != 0 {
@@ -63,8 +56,7 @@ fn faults_lost_arm_is_stopped_by_the_plant() {
             version: PROTOCOL_VERSION,
             ..TorqueSample::ZERO
         };
-        publish(&ports.torque, t).unwrap();
-        ports.torque_notifier.notify().unwrap();
+        fake.answer(t);
         answered += 1;
     }
     let st = p.wait_until(deadline);
@@ -94,10 +86,7 @@ fn faults_lost_arm_is_stopped_by_the_plant() {
     // At 200 Hz the brake catches the arm a period or two after it passes 20 rad/s.
     assert!(max_qd < 60.0, "max |q̇| {max_qd}");
     assert!(braked as u64 >= sm["protective_stop_periods"].as_u64().unwrap() / 2);
-    drop(ports);
-    drop(services);
-    drop(node);
-    transport::release_domain(&cfg);
+    fake.close();
     let left = leftovers(&pfx);
     assert!(left.is_empty(), "{left:?}");
 }

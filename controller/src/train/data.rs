@@ -15,7 +15,6 @@ use rand_distr::Distribution;
 use rayon::prelude::*;
 use reach_shared::arm::{self, Arm, Geometry, JointState, workspace};
 use reach_shared::glam::DVec3;
-use reach_shared::math::wrap_angle;
 use reach_shared::rbf::{DIM, OUT};
 use reach_shared::teacher::{self, DAMPING_MAX, DAMPING_MIN};
 
@@ -256,20 +255,8 @@ pub fn random_rest(rng: &mut ChaCha8Rng) -> JointState {
 /// The network input for a state, target and damping (q wrapped as in
 /// [`reach_shared::control::network_input`]; the generated angles are always in range).
 pub fn input(s: &JointState, target: DVec3, c: f64) -> [f64; DIM] {
-    let tip = Geometry::new(&s.q).tip;
-    let e = tip - target;
-    [
-        wrap_angle(s.q[0]),
-        wrap_angle(s.q[1]),
-        wrap_angle(s.q[2]),
-        s.qd[0],
-        s.qd[1],
-        s.qd[2],
-        e.x,
-        e.y,
-        e.z,
-        c,
-    ]
+    let e = Geometry::new(&s.q).tip - target;
+    reach_shared::control::input_vector(&s.q, &s.qd, e.to_array(), c)
 }
 
 fn chain(

@@ -9,6 +9,7 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use reach_shared::arm::{Arm, workspace};
 use reach_shared::control::{AdaptConfig, Controller};
+use reach_shared::glam::DVec3;
 use reach_shared::rbf::RbfNetwork;
 use reach_shared::runner::{MoveMetrics, PlantOptions, Runner};
 use reach_shared::scenario::{Move, Scenario};
@@ -18,6 +19,22 @@ use serde::Serialize;
 
 use super::data::{Dataset, random_move};
 
+/// A single move from rest at `start`, not adapting.
+fn single_move(start: DVec3, target: DVec3, c: f64, payload: f64, timeout_s: f64) -> Scenario {
+    Scenario {
+        rate_hz: 1000.0,
+        start: start.to_array(),
+        adapt: false,
+        moves: vec![Move {
+            target: target.to_array(),
+            damping: c,
+            payload_kg: payload,
+            switch_within_m: 0.0,
+            timeout_s,
+        }],
+    }
+}
+
 /// Seeded random single-move scenarios from rest.
 pub fn random_moves(seed: u64, n: usize, payload: f64, timeout_s: f64) -> Vec<Scenario> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
@@ -25,18 +42,7 @@ pub fn random_moves(seed: u64, n: usize, payload: f64, timeout_s: f64) -> Vec<Sc
         .map(|_| {
             let start = workspace::sample(|| rng.random::<f64>());
             let (target, c) = random_move(&mut rng);
-            Scenario {
-                rate_hz: 1000.0,
-                start: start.to_array(),
-                adapt: false,
-                moves: vec![Move {
-                    target: target.to_array(),
-                    damping: c,
-                    payload_kg: payload,
-                    switch_within_m: 0.0,
-                    timeout_s,
-                }],
-            }
+            single_move(start, target, c, payload, timeout_s)
         })
         .collect()
 }
@@ -137,18 +143,7 @@ pub fn long_moves(seed: u64, n: usize, min_dist: f64, timeout_s: f64) -> Vec<Sce
         if (target - start).length() < min_dist {
             continue;
         }
-        out.push(Scenario {
-            rate_hz: 1000.0,
-            start: start.to_array(),
-            adapt: false,
-            moves: vec![Move {
-                target: target.to_array(),
-                damping: c,
-                payload_kg: 0.0,
-                switch_within_m: 0.0,
-                timeout_s,
-            }],
-        });
+        out.push(single_move(start, target, c, 0.0, timeout_s));
     }
     out
 }
@@ -187,7 +182,7 @@ pub fn dagger_round(
                         &Arm::NOMINAL,
                         &s.q,
                         &s.qd,
-                        reach_shared::glam::DVec3::from_array(s.target),
+                        DVec3::from_array(s.target),
                         s.damping,
                     );
                     d.push(&reach_shared::control::network_input(&s), &tau);
