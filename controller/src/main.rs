@@ -102,13 +102,22 @@ pub struct AdaptArgs {
     /// Clamp of the normalised EBP error (Huber-like; inf = plain gradient).
     #[arg(long, default_value_t = reach_shared::control::AdaptConfig::default().rates.max_error)]
     pub ebp_max_error: f64,
+    /// Learning rate of the bias (default: --eta).
+    #[arg(long)]
+    pub eta_bias: Option<f64>,
+    /// Normalised LMS for the weights: divide --eta by DELTA + Σφ² (see docs/adaptation.md).
+    #[arg(long)]
+    pub ebp_nlms: Option<f64>,
 }
 
 impl AdaptArgs {
     pub fn config(&self) -> reach_shared::control::AdaptConfig {
         let mut c = reach_shared::control::AdaptConfig::default();
         c.rates.weights = self.eta;
-        c.rates.bias = self.eta;
+        c.rates.bias = self.eta_bias.unwrap_or(self.eta);
+        if self.ebp_nlms.is_some() {
+            c.rates.nlms_delta = self.ebp_nlms;
+        }
         c.rates.centers = self.eta_centers;
         c.rates.gamma = self.eta_gamma;
         c.rates.max_error = self.ebp_max_error;

@@ -84,7 +84,10 @@ fn forward(c: &mut Criterion) {
 fn ebp(c: &mut Criterion) {
     header();
     let xs = inputs();
+    // The service's step (weights and bias; centers and γ fixed) and the full SPEC §4 step.
     let rates = AdaptConfig::default().rates;
+    let mut full = rates;
+    (full.centers, full.gamma) = (1e-6, 1e-6);
     let y = [0.3, -0.2, 0.1];
     let mut g = c.benchmark_group("rbf_ebp");
     for n in SIZES {
@@ -94,11 +97,19 @@ fn ebp(c: &mut Criterion) {
         g.bench_with_input(BenchmarkId::new("plain", n), &n, |b, _| {
             b.iter(|| {
                 k = (k + 1) % xs.len();
-                black_box(net.ebp_step_plain(black_box(&xs[k]), &y, &rates))
+                black_box(net.ebp_step_plain(black_box(&xs[k]), &y, &full))
             })
         });
         let mut net = network(n);
         g.bench_with_input(BenchmarkId::new("fused", n), &n, |b, _| {
+            b.iter(|| {
+                k = (k + 1) % xs.len();
+                black_box(net.ebp_step(black_box(&xs[k]), &y, &full))
+            })
+        });
+        let mut net = network(n);
+        g.throughput(Throughput::Elements(net.ebp_weights_flops()));
+        g.bench_with_input(BenchmarkId::new("fused_weights_only", n), &n, |b, _| {
             b.iter(|| {
                 k = (k + 1) % xs.len();
                 black_box(net.ebp_step(black_box(&xs[k]), &y, &rates))

@@ -218,6 +218,9 @@ mod kernel {
         /// η_w
         pub we: f64,
         pub lim: f64,
+        /// Centers and γ are fixed (their rates are 0): only the weights move, and the γ
+        /// gradient is not needed. The same bits as the full update, at a third of the work.
+        pub weights_only: bool,
     }
 
     /// Centers i0 .. i0+W of the update; γ-gradient partial sums into lanes lane0 .. lane0+W.
@@ -282,6 +285,15 @@ mod kernel {
         let mut c: [&mut [f64]; DIM] = core::array::from_fn(|_| cs.next().expect("DIM rows"));
         let mut ws = weights[..OUT * n].chunks_exact_mut(n);
         let mut w: [&mut [f64]; OUT] = core::array::from_fn(|_| ws.next().expect("OUT rows"));
+        if st.weights_only {
+            for (o, wo) in w.iter_mut().enumerate() {
+                let wee = st.we * st.e[o];
+                for (wi, &p) in wo.iter_mut().zip(&phi[..n]) {
+                    *wi += (wee * p).clamp(-st.lim, st.lim);
+                }
+            }
+            return 0.0;
+        }
         let mut gg = [0.0f64; LANES];
         let full = n / LANES * LANES;
         for i0 in (0..full).step_by(LANES) {
@@ -423,6 +435,12 @@ pub struct EbpRates {
     /// The normalised output error is clamped to ±this before the update (a Huber-like loss):
     /// a sample far from the network's prediction moves it no more than one this far off.
     pub max_error: f64,
+    /// Normalised LMS for the weights: `Some(δ)` divides the weight rate by δ + Σᵢ φᵢ², so one
+    /// step changes the output at x by about `weights` × e wherever x lies. Plain gradient
+    /// descent (`None`) moves the output by `weights` × Σφ² × e instead, and Σφ² ranges from 0
+    /// between the training data to thousands where they crowd (at rest on the target): a rate
+    /// small enough to be stable at rest barely learns elsewhere.
+    pub nlms_delta: Option<f64>,
 }
 
 impl EbpRates {
@@ -435,6 +453,7 @@ impl EbpRates {
             gamma: eta,
             max_step: 0.05,
             max_error: f64::INFINITY,
+            nlms_delta: None,
         }
     }
 }
@@ -668,6 +687,18 @@ impl RbfNetwork {
 
     /// The bias and γ part of an EBP step, after the per-center update returned the γ gradient.
     #[inline]
+    /// The weight rate of this step: `rates.weights`, divided by δ + Σφ² under NLMS (φ of the
+    /// forward pass just run).
+    fn weight_rate(&self, rates: &EbpRates) -> f64 {
+        match rates.nlms_delta {
+            None => rates.weights,
+            Some(delta) => {
+                let s2: f64 = self.phi[..self.n].iter().map(|p| p * p).sum();
+                rates.weights / (delta + s2)
+            }
+        }
+    }
+
     fn ebp_bias_gamma(&mut self, e: &[f64; OUT], gamma_grad: f64, rates: &EbpRates) {
         let (lim, g) = (rates.max_step, self.gamma);
         for (b, &eo) in self.bias.iter_mut().zip(e) {
@@ -691,6 +722,7 @@ impl RbfNetwork {
         let (e_raw, e) = self.ebp_error(&xn, y, &f, rates)?;
         let lim = rates.max_step;
         let g = self.gamma;
+        let we = self.weight_rate(rates);
         // γ gradient and center updates use the weights before this step's change.
         let gamma_grad = kernel::update_dispatch(
             self.n,
@@ -702,8 +734,9 @@ impl RbfNetwork {
                 xn,
                 e,
                 wc: rates.centers * 2.0 * g,
-                we: rates.weights,
+                we,
                 lim,
+                weights_only: rates.centers == 0.0 && rates.gamma == 0.0,
             },
         );
         self.ebp_bias_gamma(&e, gamma_grad, rates);
@@ -726,7 +759,7 @@ impl RbfNetwork {
         let g = self.gamma;
         // γ gradient and center updates use the weights before this step's change.
         let mut gamma_grad = 0.0;
-        let (wc, we) = (rates.centers * 2.0 * g, rates.weights);
+        let (wc, we) = (rates.centers * 2.0 * g, self.weight_rate(rates));
         {
             let (w0, rest) = self.weights.split_at_mut(n);
             let (w1, w2) = rest.split_at_mut(n);
@@ -773,6 +806,12 @@ impl RbfNetwork {
         // Per center: Σ_o w_o e_o 5, s 1, γ gradient 2, center step 1, centers 3 per dimension
         // (sub, mul, add), weights 2 per output (mul, add; w·e_o hoisted).
         self.forward_flops() + (self.n as u64) * (5 + 1 + 2 + 1 + 3 * DIM as u64 + 2 * OUT as u64)
+    }
+
+    /// FLOPs of one EBP step with centers and γ fixed: a forward pass plus the weights (2 per
+    /// output and center).
+    pub fn ebp_weights_flops(&self) -> u64 {
+        self.forward_flops() + (self.n as u64) * 2 * OUT as u64
     }
 }
 
@@ -866,5 +905,61 @@ mod tests {
             b.ebp_step(&x, &[0.1, 0.2, 0.3], &rates).unwrap();
         }
         assert_eq!(a.params(), b.params());
+    }
+
+    #[test]
+    fn weights_only_update_is_the_full_update_with_fixed_centers() {
+        for n in [1usize, 9, 1003] {
+            let (mut a, mut b) = (net(n, 5), net(n, 5));
+            let mut rates = EbpRates::uniform(1e-3);
+            rates.centers = 0.0;
+            rates.gamma = 0.0;
+            for k in 0..10 {
+                let x: [f64; DIM] = core::array::from_fn(|d| ((k * 3 + d) as f64 * 0.21).cos());
+                let y = [0.3, -0.1, 0.2];
+                let ea = a.ebp_step(&x, &y, &rates).unwrap();
+                let eb = b.ebp_step_plain(&x, &y, &rates).unwrap();
+                for o in 0..OUT {
+                    assert!((ea[o] - eb[o]).abs() <= 1e-10, "n {n} step {k}");
+                }
+            }
+            let (pa, pb) = (a.params(), b.params());
+            assert_eq!(pa.centers, pb.centers, "centers must not move");
+            assert_eq!(pa.gamma, pb.gamma);
+            assert!(
+                pa.weights
+                    .iter()
+                    .zip(&pb.weights)
+                    .all(|(p, q)| (p - q).abs() <= 1e-10)
+            );
+            assert_ne!(pa.weights, net(n, 5).params().weights, "weights must move");
+        }
+    }
+
+    #[test]
+    fn nlms_moves_the_output_by_about_the_rate_times_the_error() {
+        // Far from every center (φ ≈ 0) and on top of many (Σφ² large) one NLMS step closes
+        // about μ·Σφ²/(δ + Σφ²) of the error, never more than μ; plain LMS closes η·Σφ².
+        let mu = 0.2;
+        for (x0, n) in [(0.0, 1000usize), (3.0, 1000)] {
+            let mut a = net(n, 11);
+            let mut rates = EbpRates::uniform(mu);
+            (rates.bias, rates.centers, rates.gamma) = (0.0, 0.0, 0.0);
+            rates.nlms_delta = Some(1.0);
+            rates.max_step = f64::INFINITY;
+            let x = [x0; DIM];
+            let before = a.forward_normalised(&x);
+            let y = [before[0] + 0.05, before[1], before[2]];
+            a.ebp_step(&x, &y, &rates).unwrap();
+            let s2: f64 = a.phi[..n].iter().map(|p| p * p).sum();
+            let after = a.forward_normalised(&x);
+            let closed = (after[0] - before[0]) / 0.05;
+            let want = mu * s2 / (1.0 + s2);
+            assert!(closed <= mu * (1.0 + 1e-9), "closed {closed} > μ");
+            assert!(
+                (closed - want).abs() <= 1e-6 + 0.2 * want,
+                "closed {closed}, want {want} (Σφ² {s2})"
+            );
+        }
     }
 }
