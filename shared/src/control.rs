@@ -68,15 +68,17 @@ impl Default for AdaptConfig {
         // 1.25e-4 adapt to 1–2 kg within the first move and survive randomized pick-and-place;
         // the rate scales with how many centers one sample touches, so a model with narrower
         // kernels (larger γ) or fewer centers wants more (2e-3 suited the earlier γ = 0.05,
-        // N = 4248 model). Centers and γ above ~1e-5 destabilise the loop, so they move slowly.
+        // N = 4248 model). Centers and γ stay fixed: moving them at even 1e-6 lost 5× more
+        // arms on 300 seeded moves (docs/adaptation.md), and fixed they cost a third of the step.
         AdaptConfig {
             rates: EbpRates {
                 weights: 1.25e-4,
                 bias: 1.25e-4,
-                centers: 1e-6,
-                gamma: 1e-6,
+                centers: 0.0,
+                gamma: 0.0,
                 max_step: 0.05,
                 max_error: 0.1,
+                nlms_delta: None,
             },
             reset_error: 50.0,
             skip_saturated: true,

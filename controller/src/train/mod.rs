@@ -131,6 +131,12 @@ pub struct Overrides {
     /// Extra DAgger moves per round longer than 0.8 m.
     #[arg(long)]
     pub dagger_long: Option<usize>,
+    /// Extra DAgger moves per round with a random payload (0–2 kg), the network adapting.
+    #[arg(long)]
+    pub dagger_payload: Option<usize>,
+    /// Joint speed (rad/s) that ends a DAgger episode.
+    #[arg(long)]
+    pub dagger_max_speed: Option<f64>,
 }
 
 impl Overrides {
@@ -149,6 +155,8 @@ impl Overrides {
         rc.dagger_moves = self.dagger_moves.unwrap_or(rc.dagger_moves);
         rc.dagger_stride = self.dagger_stride.unwrap_or(rc.dagger_stride);
         rc.dagger_long = self.dagger_long.unwrap_or(rc.dagger_long);
+        rc.dagger_payload = self.dagger_payload.unwrap_or(rc.dagger_payload);
+        rc.dagger_max_speed = self.dagger_max_speed.unwrap_or(rc.dagger_max_speed);
     }
 }
 
@@ -182,6 +190,10 @@ pub struct RecipeConfig {
     pub dagger_stride: usize,
     /// Extra long moves (> 0.8 m) per DAgger round.
     pub dagger_long: usize,
+    /// Extra moves per DAgger round with a random payload, adapting.
+    pub dagger_payload: usize,
+    /// Joint speed (rad/s) that ends a DAgger episode.
+    pub dagger_max_speed: f64,
 }
 
 pub fn recipe(r: Recipe, seed: u64) -> RecipeConfig {
@@ -203,10 +215,14 @@ pub fn recipe(r: Recipe, seed: u64) -> RecipeConfig {
             dagger_moves: 0,
             dagger_stride: 1,
             dagger_long: 0,
+            dagger_payload: 0,
+            dagger_max_speed: 10.0,
         },
-        // The shipped recipe (docs/learning.md, variant I): samples spread over 25× more moves
+        // The shipped recipe (docs/learning.md, variant J): samples spread over 25× more moves
         // than the paper's, ε = 0.005 for end accuracy, wide kernels (γ = 0.02) on 20k picks,
-        // and eight DAgger rounds with 200 extra long moves each (the ones the network lost).
+        // and eight DAgger rounds with 200 extra long moves each (the ones the network lost) and
+        // 200 moves carrying 0–2 kg with the network adapting (variant J), episodes cut at the
+        // protective-stop speed (20 rad/s) rather than at 10 rad/s, where the lost moves went.
         Recipe::Default => RecipeConfig {
             generation: GenConfig {
                 samples: 1_000_000,
@@ -226,6 +242,8 @@ pub fn recipe(r: Recipe, seed: u64) -> RecipeConfig {
             dagger_moves: 600,
             dagger_stride: 20,
             dagger_long: 200,
+            dagger_payload: 200,
+            dagger_max_speed: 20.0,
         },
     }
 }
@@ -350,6 +368,12 @@ pub fn run_recipe(rc: &RecipeConfig, progress: bool) -> Model {
     if rc.dagger_long > 0 {
         meta.insert("dagger_long".into(), rc.dagger_long.to_string());
     }
+    if rc.dagger_payload > 0 {
+        meta.insert("dagger_payload".into(), rc.dagger_payload.to_string());
+    }
+    if rc.dagger_max_speed != 10.0 {
+        meta.insert("dagger_max_speed".into(), rc.dagger_max_speed.to_string());
+    }
     meta.insert("recipe_perturb".into(), generation.perturb.to_string());
     meta.insert(
         "recipe_fresh_start".into(),
@@ -365,9 +389,13 @@ pub fn run_recipe(rc: &RecipeConfig, progress: bool) -> Model {
         let extra = validate::dagger_round(
             &net,
             rc.fit.seed.wrapping_add(1000 + round as u64),
-            rc.dagger_moves,
-            rc.dagger_long,
-            rc.dagger_stride,
+            &validate::DaggerRound {
+                moves: rc.dagger_moves,
+                long: rc.dagger_long,
+                payload: rc.dagger_payload,
+                stride: rc.dagger_stride,
+                max_speed: rc.dagger_max_speed,
+            },
         );
         agg.extend(&extra);
         let keep = rc.fit.train_size / 3;

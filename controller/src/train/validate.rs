@@ -10,7 +10,7 @@ use rayon::prelude::*;
 use reach_shared::arm::{Arm, workspace};
 use reach_shared::control::{AdaptConfig, Controller};
 use reach_shared::glam::DVec3;
-use reach_shared::rbf::RbfNetwork;
+use reach_shared::rbf::{EbpRates, RbfNetwork};
 use reach_shared::runner::{MoveMetrics, PlantOptions, Runner};
 use reach_shared::scenario::{Move, Scenario};
 use reach_shared::sim;
@@ -151,29 +151,77 @@ pub fn long_moves(seed: u64, n: usize, min_dist: f64, timeout_s: f64) -> Vec<Sce
 /// Distance above which a DAgger move counts as long (the moves where the teacher saturates).
 pub const LONG_MOVE_M: f64 = 0.8;
 
-/// DAgger: the network drives `moves` random moves from rest, plus `long` moves longer than
-/// [`LONG_MOVE_M`] (rare in the uniform draw, and the ones the network loses); every `stride`-th
-/// state it visits is labelled with the teacher's torque (nominal arm) and returned.
-pub fn dagger_round(
-    net: &RbfNetwork,
-    seed: u64,
-    moves: usize,
-    long: usize,
-    stride: usize,
-) -> Dataset {
-    let mut scenarios = random_moves(seed, moves, 0.0, 8.0);
-    scenarios.extend(long_moves(seed ^ 0x10_4e, long, LONG_MOVE_M, 8.0));
+/// What one DAgger round drives.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DaggerRound {
+    /// Random moves from rest, no payload, frozen network.
+    pub moves: usize,
+    /// Extra moves longer than [`LONG_MOVE_M`] (rare in the uniform draw, and the ones the
+    /// network loses), no payload, frozen network.
+    pub long: usize,
+    /// Extra moves with a payload drawn from [0, 2] kg, half of them long, driven by the
+    /// *adaptive* network (the states it visits while it learns a load are the ones the service
+    /// meets in pick-and-place; the labels stay the nominal teacher's).
+    pub payload: usize,
+    /// Every `stride`-th visited state is labelled.
+    pub stride: usize,
+    /// An episode ends when a joint moves faster than this (rad/s): the network has left the
+    /// region worth learning (the plant's protective stop is at 20 rad/s).
+    pub max_speed: f64,
+}
+
+/// The adaptation of the loaded DAgger moves, pinned here (not [`AdaptConfig::default`]) so
+/// that tuning the service's rates does not change what a recipe rebuilds: the rates the
+/// shipped model was trained with (weights and bias 1.25e-4, centers and γ 1e-6).
+pub fn dagger_adapt() -> AdaptConfig {
+    AdaptConfig {
+        rates: EbpRates {
+            weights: 1.25e-4,
+            bias: 1.25e-4,
+            centers: 1e-6,
+            gamma: 1e-6,
+            max_step: 0.05,
+            max_error: 0.1,
+            nlms_delta: None,
+        },
+        reset_error: 50.0,
+        skip_saturated: true,
+    }
+}
+
+/// DAgger: the network drives the moves of `r`; every `stride`-th state it visits is labelled
+/// with the teacher's torque (nominal arm) and returned.
+pub fn dagger_round(net: &RbfNetwork, seed: u64, r: &DaggerRound) -> Dataset {
+    let mut scenarios = random_moves(seed, r.moves, 0.0, 8.0);
+    scenarios.extend(long_moves(seed ^ 0x10_4e, r.long, LONG_MOVE_M, 8.0));
+    if r.payload > 0 {
+        let half = r.payload / 2;
+        let mut loaded = random_moves(seed ^ 0x9a_710a, r.payload - half, 0.0, 8.0);
+        loaded.extend(long_moves(seed ^ 0x9a_1046, half, LONG_MOVE_M, 8.0));
+        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x6b_6b);
+        for sc in &mut loaded {
+            sc.adapt = true;
+            sc.moves[0].payload_kg = 2.0 * rng.random::<f64>();
+        }
+        scenarios.extend(loaded);
+    }
+    let stride = r.stride;
     let parts: Vec<Dataset> = scenarios
         .par_iter()
         .enumerate()
         .map(|(i, sc)| {
             let mut d = Dataset::default();
             let mut runner = Runner::new(sc.clone(), PlantOptions::default());
-            let mut c = Controller::rbf(net.clone(), AdaptConfig::default());
+            let cfg = if sc.adapt {
+                dagger_adapt()
+            } else {
+                AdaptConfig::default()
+            };
+            let mut c = Controller::rbf(net.clone(), cfg);
             let phase = i % stride;
             while let Some(s) = runner.observe() {
                 // A diverging network leaves the region worth learning: stop the episode there.
-                if s.qd.iter().any(|v| v.abs() > 10.0) || s.validate().is_err() {
+                if s.qd.iter().any(|v| v.abs() > r.max_speed) || s.validate().is_err() {
                     break;
                 }
                 let out = c.compute(&s);
@@ -188,6 +236,9 @@ pub fn dagger_round(
                     d.push(&reach_shared::control::network_input(&s), &tau);
                 }
                 runner.apply(out.tau, false);
+                if sc.adapt {
+                    c.adapt(&s);
+                }
             }
             d
         })
