@@ -477,10 +477,17 @@ pub fn receive_newest<T: fmt::Debug + ZeroCopySend + Copy>(
     }
 }
 
-/// Waits on `l` for at most `timeout_ns` (0: poll once). Returns true if at least one event came.
+/// Below this a timed wait only polls: iceoryx2 0.10's socket-based event truncates the timeout
+/// to whole microseconds for `SO_RCVTIMEO` (`Duration::as_timeval`), and a zero `SO_RCVTIMEO`
+/// means *no* timeout, so a wait of 1–999 ns blocked until the next notification — forever when
+/// the peer had died (seen: the plant hung in `recvfrom` after its controller was killed).
+pub const MIN_TIMED_WAIT_NS: u64 = 1_000;
+
+/// Waits on `l` for at most `timeout_ns` (below [`MIN_TIMED_WAIT_NS`]: poll once). Returns true
+/// if at least one event came.
 #[inline]
 pub fn wait_event(l: &Listener<Svc>, timeout_ns: u64) -> Result<bool, HotError> {
-    let n = if timeout_ns == 0 {
+    let n = if timeout_ns < MIN_TIMED_WAIT_NS {
         l.try_wait(|_| {})
     } else {
         l.timed_wait(|_| {}, core::time::Duration::from_nanos(timeout_ns))
