@@ -32,6 +32,11 @@ fn timed_waits_below_a_microsecond_do_not_block() {
                 worst = worst.max(t.elapsed());
             }
         }
+        // Leave nothing in /dev/shm: everything dropped, the domain released, then report.
+        drop((plant, ctrl));
+        drop((sp, sc));
+        drop((node_p, node_c));
+        transport::release_domain(&cfg);
         tx.send(worst).unwrap();
     });
     let worst = rx
