@@ -115,9 +115,7 @@ impl AdaptArgs {
         let mut c = reach_shared::control::AdaptConfig::default();
         c.rates.weights = self.eta;
         c.rates.bias = self.eta_bias.unwrap_or(self.eta);
-        if self.ebp_nlms.is_some() {
-            c.rates.nlms_delta = self.ebp_nlms;
-        }
+        c.rates.nlms_delta = self.ebp_nlms.or(c.rates.nlms_delta);
         c.rates.centers = self.eta_centers;
         c.rates.gamma = self.eta_gamma;
         c.rates.max_error = self.ebp_max_error;

@@ -414,12 +414,7 @@ impl Loop<'_, '_> {
                 }
                 _ => {}
             }
-            if hold.holding() {
-                s.flags |= state_flags::SAFE_HOLD;
-            }
-            if hold.stopped() {
-                s.flags |= state_flags::PROTECTIVE_STOP;
-            }
+            s.flags |= hold.state_flags();
             if let Err(e) = self.publish_state(&mut s) {
                 self.c.errors.count(e);
             }

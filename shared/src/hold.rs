@@ -125,6 +125,13 @@ impl SpeedLimit {
     }
 }
 
+/// What a period applies: a torque as it is, or the brake towards a joint position.
+#[derive(Debug, Clone, Copy)]
+enum Pick {
+    Torque([f64; 3]),
+    Brake([f64; 3]),
+}
+
 /// The miss policy: hold the last torque, then brake. Allocation-free, O(1) per period.
 #[derive(Debug, Clone)]
 pub struct SafeHold {
@@ -199,6 +206,14 @@ impl SafeHold {
         }
     }
 
+    /// The [`state_flags`](crate::msg::state_flags) the plant adds to the state it publishes:
+    /// `SAFE_HOLD` while braking for a silent controller, `PROTECTIVE_STOP` during the stop.
+    pub fn state_flags(&self) -> u32 {
+        use crate::msg::state_flags::{PROTECTIVE_STOP, SAFE_HOLD};
+        (if self.holding() { SAFE_HOLD } else { 0 })
+            | (if self.stopped() { PROTECTIVE_STOP } else { 0 })
+    }
+
     /// The torque for this period given the controller's answer (None: a miss or a refused
     /// state), whether it counts as missed, and any change of the hold. Under the protective
     /// stop the answer is ignored (not a miss: the controller did answer).
@@ -208,22 +223,24 @@ impl SafeHold {
         s: &JointState,
         payload: f64,
     ) -> ([f64; 3], bool, HoldEvent) {
-        let (tau, missed, ev) = self.answer(answer, s, payload);
-        match self.stop {
+        let (pick, missed, ev) = self.answer(answer, s);
+        let pick = match self.stop {
             Some(qs) => {
                 self.counts.stop_periods += 1;
-                (self.brake.torque(&qs, s, payload), missed, ev)
+                Pick::Brake(qs)
             }
-            None => (tau, missed, ev),
-        }
+            None => pick,
+        };
+        // The brake is computed once, for the position that wins.
+        let tau = match pick {
+            Pick::Torque(tau) => tau,
+            Pick::Brake(q) => self.brake.torque(&q, s, payload),
+        };
+        (tau, missed, ev)
     }
 
-    fn answer(
-        &mut self,
-        answer: Option<[f64; 3]>,
-        s: &JointState,
-        payload: f64,
-    ) -> ([f64; 3], bool, HoldEvent) {
+    /// The miss bookkeeping for the controller's answer, and what it asks to apply.
+    fn answer(&mut self, answer: Option<[f64; 3]>, s: &JointState) -> (Pick, bool, HoldEvent) {
         match answer {
             Some(tau) => {
                 self.silent = 0;
@@ -232,7 +249,7 @@ impl SafeHold {
                 } else {
                     HoldEvent::None
                 };
-                (tau, false, ev)
+                (Pick::Torque(tau), false, ev)
             }
             None => {
                 self.counts.misses += 1;
@@ -249,9 +266,9 @@ impl SafeHold {
                         s.q
                     });
                     self.counts.hold_periods += 1;
-                    (self.brake.torque(&qh, s, payload), true, ev)
+                    (Pick::Brake(qh), true, ev)
                 } else {
-                    (self.last_tau, true, HoldEvent::None)
+                    (Pick::Torque(self.last_tau), true, HoldEvent::None)
                 }
             }
         }

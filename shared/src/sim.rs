@@ -6,7 +6,7 @@
 use crate::control::Controller;
 use crate::hold::{Brake, HoldEvent, SafeHold, SpeedLimit};
 use crate::log::LogRow;
-use crate::msg::{state_flags, torque_flags};
+use crate::msg::torque_flags;
 use crate::runner::{MoveMetrics, MoveTracker, PlantOptions, Runner};
 use crate::scenario::Scenario;
 
@@ -42,12 +42,7 @@ pub fn simulate<E>(
         if hold.monitor(runner.state()) == HoldEvent::StopEntered {
             lost_moves.push(s.move_index);
         }
-        if hold.holding() {
-            s.flags |= state_flags::SAFE_HOLD;
-        }
-        if hold.stopped() {
-            s.flags |= state_flags::PROTECTIVE_STOP;
-        }
+        s.flags |= hold.state_flags();
         let out = ctrl.compute(&s);
         let answer = (out.flags & torque_flags::SAFE_TORQUE == 0).then_some(out.tau);
         let (tau, missed, _) = hold.torque(answer, runner.state(), runner.payload());

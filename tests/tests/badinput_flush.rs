@@ -17,10 +17,6 @@ const SCEN: &str = "rate_hz = 200\nstart = [0.40, 0.00, -0.20]\n\
     [[move]]\ntarget = [0.45, 0.25, 0.10]\ndamping = 850\ntimeout_s = 2.0\n\
     [[move]]\ntarget = [0.35, -0.10, -0.20]\ndamping = 450\ntimeout_s = 1.0\n";
 
-fn s(p: &std::path::Path) -> &str {
-    p.to_str().unwrap()
-}
-
 /// The log is complete and agrees with the summary.
 fn check_complete(
     log: &std::path::Path,
@@ -65,14 +61,14 @@ fn badinput_logs_and_summaries_are_complete_on_every_exit_path() {
                 &pfx,
                 "--exit-after-run",
                 "--summary",
-                s(&csum),
+                path_str(&csum),
             ],
             &dir,
         );
         let mut p = Proc::spawn(
             &format!("{path}-plant"),
             &plant,
-            &plant_args(s(&scen), s(&log), s(&sum), &pfx),
+            &plant_args(path_str(&scen), path_str(&log), path_str(&sum), &pfx),
             &dir,
         );
         c.wait_for_text("attached", deadline);
@@ -126,7 +122,7 @@ fn badinput_logs_and_summaries_are_complete_on_every_exit_path() {
             "--max-idle",
             "0.3",
             "--summary",
-            s(&csum),
+            path_str(&csum),
         ],
     );
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
@@ -150,7 +146,7 @@ fn badinput_plant_does_not_apply_bad_torques() {
     let mut p = Proc::spawn(
         "plant",
         &plant,
-        &plant_args(s(&scen), s(&log), s(&sum), &pfx),
+        &plant_args(path_str(&scen), path_str(&log), path_str(&sum), &pfx),
         &dir,
     );
     let mut teacher = reach_shared::control::Controller::teacher();

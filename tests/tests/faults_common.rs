@@ -237,6 +237,11 @@ pub fn prefix(tag: &str) -> String {
     format!("f{}{tag}", std::process::id())
 }
 
+/// A path as the &str an argument list wants (the tests' paths are UTF-8).
+pub fn path_str(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
 pub fn read_json(p: &Path) -> serde_json::Value {
     let text = std::fs::read_to_string(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
     serde_json::from_str(&text).unwrap()

@@ -31,10 +31,6 @@ const SHORT: &str = "rate_hz = 200\nstart = [0.40, 0.00, -0.20]\nadapt = false\n
     [[move]]\ntarget = [0.45, 0.10, -0.10]\ndamping = 450\ntimeout_s = 0.8\n\
     [[move]]\ntarget = [0.40, -0.05, -0.15]\ndamping = 850\npayload_kg = 1.0\ntimeout_s = 0.4\n";
 
-fn s(p: &std::path::Path) -> &str {
-    p.to_str().unwrap()
-}
-
 #[test]
 fn fault_controller_kill9_mid_move_plant_holds_then_restarted_controller_resumes() {
     let _g = serial();
@@ -53,7 +49,7 @@ fn fault_controller_kill9_mid_move_plant_holds_then_restarted_controller_resumes
     let mut p = Proc::spawn(
         "plant",
         &plant,
-        &plant_args(s(&scen), s(&log), s(&sum), &pfx),
+        &plant_args(path_str(&scen), path_str(&log), path_str(&sum), &pfx),
         &dir,
     );
     c1.wait_for_text("attached", deadline);
@@ -72,7 +68,7 @@ fn fault_controller_kill9_mid_move_plant_holds_then_restarted_controller_resumes
             &pfx,
             "--exit-after-run",
             "--summary",
-            s(&csum),
+            path_str(&csum),
         ],
         &dir,
     );
@@ -175,14 +171,20 @@ fn fault_plant_kill9_controller_stays_up_and_serves_a_new_plant() {
     let mut c = Proc::spawn(
         "controller",
         &ctrl,
-        &["run", "--service-prefix", &pfx, "--summary", s(&csum)],
+        &[
+            "run",
+            "--service-prefix",
+            &pfx,
+            "--summary",
+            path_str(&csum),
+        ],
         &dir,
     );
     let (log1, sum1) = (dir.path("p1.csv"), dir.path("p1.json"));
     let mut p1 = Proc::spawn(
         "plant1",
         &plant,
-        &plant_args(s(&long), s(&log1), s(&sum1), &pfx),
+        &plant_args(path_str(&long), path_str(&log1), path_str(&sum1), &pfx),
         &dir,
     );
     c.wait_for_text("attached", deadline);
@@ -199,7 +201,7 @@ fn fault_plant_kill9_controller_stays_up_and_serves_a_new_plant() {
     let mut p2 = Proc::spawn(
         "plant2",
         &plant,
-        &plant_args(s(&short), s(&log2), s(&sum2), &pfx),
+        &plant_args(path_str(&short), path_str(&log2), path_str(&sum2), &pfx),
         &dir,
     );
     let st = p2.wait_until(deadline);
@@ -245,7 +247,7 @@ fn fault_iceoryx_files_of_killed_daemons_are_cleaned_at_next_start() {
     let mut p = Proc::spawn(
         "plant1",
         &plant,
-        &plant_args(s(&long), s(&log1), s(&sum1), &pfx),
+        &plant_args(path_str(&long), path_str(&log1), path_str(&sum1), &pfx),
         &dir,
     );
     c.wait_for_text("attached", deadline);
@@ -269,7 +271,7 @@ fn fault_iceoryx_files_of_killed_daemons_are_cleaned_at_next_start() {
             &pfx,
             "--exit-after-run",
             "--summary",
-            s(&csum),
+            path_str(&csum),
         ],
         &dir,
     );
@@ -277,7 +279,7 @@ fn fault_iceoryx_files_of_killed_daemons_are_cleaned_at_next_start() {
     let mut p2 = Proc::spawn(
         "plant2",
         &plant,
-        &plant_args(s(&short), s(&log2), s(&sum2), &pfx),
+        &plant_args(path_str(&short), path_str(&log2), path_str(&sum2), &pfx),
         &dir,
     );
     assert!(p2.wait_until(deadline).success(), "{}", p2.stderr_text());

@@ -14,10 +14,6 @@ const RATE: f64 = 200.0;
 const SCEN: &str = "rate_hz = 200\nstart = [0.40, 0.00, -0.20]\n\
     [[move]]\ntarget = [0.45, 0.25, 0.10]\ndamping = 650\ntimeout_s = 12.0\n";
 
-fn s(p: &std::path::Path) -> &str {
-    p.to_str().unwrap()
-}
-
 #[test]
 fn faults_lost_arm_is_stopped_by_the_plant() {
     use reach_shared::msg::{PROTOCOL_VERSION, TorqueSample, state_flags};
@@ -30,7 +26,7 @@ fn faults_lost_arm_is_stopped_by_the_plant() {
     let (log, sum) = (dir.path("p.csv"), dir.path("p.json"));
 
     let fake = FakeController::open(&pfx);
-    let mut args = plant_args(s(&scen), s(&log), s(&sum), &pfx);
+    let mut args = plant_args(path_str(&scen), path_str(&log), path_str(&sum), &pfx);
     // A generous deadline: this test is about the arm, not about timing.
     args.extend(["--deadline-us", "4000"]);
     let mut p = Proc::spawn("plant", &plant, &args, &dir);

@@ -37,14 +37,23 @@ fn single_move(start: DVec3, target: DVec3, c: f64, payload: f64, timeout_s: f64
 
 /// Seeded random single-move scenarios from rest.
 pub fn random_moves(seed: u64, n: usize, payload: f64, timeout_s: f64) -> Vec<Scenario> {
+    draw_moves(seed, n, 0.0, payload, timeout_s)
+}
+
+/// `n` seeded single moves from rest (start uniform in the workspace, target and C as
+/// [`random_move`] draws them) whose straight-line distance is at least `min_dist` m; the draws
+/// of shorter ones are skipped, so `min_dist = 0` keeps every draw.
+fn draw_moves(seed: u64, n: usize, min_dist: f64, payload: f64, timeout_s: f64) -> Vec<Scenario> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    (0..n)
-        .map(|_| {
-            let start = workspace::sample(|| rng.random::<f64>());
-            let (target, c) = random_move(&mut rng);
-            single_move(start, target, c, payload, timeout_s)
-        })
-        .collect()
+    let mut out = Vec::with_capacity(n);
+    while out.len() < n {
+        let start = workspace::sample(|| rng.random::<f64>());
+        let (target, c) = random_move(&mut rng);
+        if (target - start).length() >= min_dist {
+            out.push(single_move(start, target, c, payload, timeout_s));
+        }
+    }
+    out
 }
 
 /// One validation move: the network against the teacher.
@@ -135,17 +144,7 @@ pub fn compare(net: &RbfNetwork, moves: &[Scenario]) -> (Vec<Compared>, Summary)
 /// Seeded random moves from rest whose straight-line distance is at least `min_dist` m
 /// (rejection sampling from the same start/target distribution as [`random_moves`]).
 pub fn long_moves(seed: u64, n: usize, min_dist: f64, timeout_s: f64) -> Vec<Scenario> {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut out = Vec::with_capacity(n);
-    while out.len() < n {
-        let start = workspace::sample(|| rng.random::<f64>());
-        let (target, c) = random_move(&mut rng);
-        if (target - start).length() < min_dist {
-            continue;
-        }
-        out.push(single_move(start, target, c, 0.0, timeout_s));
-    }
-    out
+    draw_moves(seed, n, min_dist, 0.0, timeout_s)
 }
 
 /// Distance above which a DAgger move counts as long (the moves where the teacher saturates).
@@ -212,12 +211,8 @@ pub fn dagger_round(net: &RbfNetwork, seed: u64, r: &DaggerRound) -> Dataset {
         .map(|(i, sc)| {
             let mut d = Dataset::default();
             let mut runner = Runner::new(sc.clone(), PlantOptions::default());
-            let cfg = if sc.adapt {
-                dagger_adapt()
-            } else {
-                AdaptConfig::default()
-            };
-            let mut c = Controller::rbf(net.clone(), cfg);
+            // Frozen on the unloaded moves (their scenarios do not adapt), adapting on the rest.
+            let mut c = Controller::rbf(net.clone(), dagger_adapt());
             let phase = i % stride;
             while let Some(s) = runner.observe() {
                 // A diverging network leaves the region worth learning: stop the episode there.
@@ -236,9 +231,7 @@ pub fn dagger_round(net: &RbfNetwork, seed: u64, r: &DaggerRound) -> Dataset {
                     d.push(&reach_shared::control::network_input(&s), &tau);
                 }
                 runner.apply(out.tau, false);
-                if sc.adapt {
-                    c.adapt(&s);
-                }
+                c.adapt(&s);
             }
             d
         })

@@ -5,12 +5,15 @@
 //! loan/send torque → notify → adapt). The plant side (a `Runner` publishing state through real
 //! iceoryx2 ports in the same process) runs outside the counted window.
 
+mod common;
+
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 use std::sync::atomic::{AtomicU64, Ordering};
 
+use common::Pair;
 use reach_ipc::controller_loop::{ControllerLoop, LoopConfig, Served};
-use reach_ipc::transport::{self, ControllerPorts, Names, PlantPorts, Services};
+use reach_ipc::transport::{self, ControllerPorts, PlantPorts};
 use reach_ipc::wait::WaitMode;
 use reach_shared::control::{AdaptConfig, Controller};
 use reach_shared::msg::state_flags;
@@ -91,13 +94,9 @@ fn network(n: usize) -> RbfNetwork {
 
 fn run(ctrl: &mut Controller, mode: WaitMode, tag: &str) {
     let prefix = format!("alloc{}{tag}", std::process::id());
-    let cfg = transport::config(&prefix, None).unwrap();
-    let (node_p, _) = transport::open_node("test-plant", &cfg).unwrap();
-    let (node_c, _) = transport::open_node("test-controller", &cfg).unwrap();
-    let sp = Services::open(&node_p, Names::new(&prefix).unwrap()).unwrap();
-    let sc = Services::open(&node_c, Names::new(&prefix).unwrap()).unwrap();
-    let plant = PlantPorts::open(&sp).unwrap();
-    let cports = ControllerPorts::open(&sc).unwrap();
+    let pair = Pair::open(&prefix);
+    let plant = PlantPorts::open(&pair.plant).unwrap();
+    let cports = ControllerPorts::open(&pair.controller).unwrap();
     let mut lp = ControllerLoop::new(
         cports,
         LoopConfig {
@@ -153,9 +152,7 @@ fn run(ctrl: &mut Controller, mode: WaitMode, tag: &str) {
     }
     drop(lp);
     drop(plant);
-    drop((sp, sc));
-    drop((node_p, node_c));
-    transport::release_domain(&cfg);
+    pair.close();
     let fp = transport::file_prefix(&prefix);
     let left: Vec<_> = std::fs::read_dir("/dev/shm")
         .unwrap()

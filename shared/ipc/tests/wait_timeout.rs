@@ -6,7 +6,10 @@
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
-use reach_ipc::transport::{self, ControllerPorts, Names, PlantPorts, Services, wait_event};
+mod common;
+
+use common::Pair;
+use reach_ipc::transport::{ControllerPorts, PlantPorts, wait_event};
 
 #[test]
 fn timed_waits_below_a_microsecond_do_not_block() {
@@ -14,13 +17,9 @@ fn timed_waits_below_a_microsecond_do_not_block() {
     // The waits run on their own thread so that a regression fails the test instead of hanging it.
     std::thread::spawn(move || {
         let prefix = format!("waitto{}", std::process::id());
-        let cfg = transport::config(&prefix, None).unwrap();
-        let (node_p, _) = transport::open_node("test-plant", &cfg).unwrap();
-        let (node_c, _) = transport::open_node("test-controller", &cfg).unwrap();
-        let sp = Services::open(&node_p, Names::new(&prefix).unwrap()).unwrap();
-        let sc = Services::open(&node_c, Names::new(&prefix).unwrap()).unwrap();
-        let plant = PlantPorts::open(&sp).unwrap();
-        let ctrl = ControllerPorts::open(&sc).unwrap();
+        let pair = Pair::open(&prefix);
+        let plant = PlantPorts::open(&pair.plant).unwrap();
+        let ctrl = ControllerPorts::open(&pair.controller).unwrap();
         let mut worst = Duration::ZERO;
         for timeout_ns in [0u64, 1, 500, 999, 1_000, 1_001, 50_000] {
             for _ in 0..20 {
@@ -34,9 +33,7 @@ fn timed_waits_below_a_microsecond_do_not_block() {
         }
         // Leave nothing in /dev/shm: everything dropped, the domain released, then report.
         drop((plant, ctrl));
-        drop((sp, sc));
-        drop((node_p, node_c));
-        transport::release_domain(&cfg);
+        pair.close();
         tx.send(worst).unwrap();
     });
     let worst = rx
