@@ -38,7 +38,7 @@ pub struct CompareArgs {
     /// Print JSON instead of a table.
     #[arg(long)]
     pub json: bool,
-    /// Also print every move's final error (mm) per controller.
+    /// Also print every move's final error (mm) and rise against the teacher's per controller.
     #[arg(long)]
     pub per_move: bool,
     #[command(flatten)]
@@ -134,7 +134,8 @@ pub fn main(a: CompareArgs) -> ExitCode {
                     sc.start, m.target, m.damping
                 );
                 for res in &results {
-                    print!(" {:.3}", final_mm(&res[i]));
+                    let rise = (res[i].rise_s / results[0][i].rise_s - 1.0) * 100.0;
+                    print!(" {:.3} ({rise:+.1} %)", final_mm(&res[i]));
                 }
                 println!();
             }
