@@ -1,5 +1,6 @@
 //! `reach-controller train` gives the same model file, byte for byte, for a seed, whatever the
-//! thread count (a small recipe; the shipped model is rebuilt by the same code path).
+//! thread count (a small recipe; the shipped model is rebuilt by the same code path), also with
+//! the start pool of `--starts`.
 
 #[path = "faults_common.rs"]
 mod common;
@@ -11,7 +12,7 @@ fn train_is_bit_for_bit_repeatable_across_thread_counts() {
     let (_, controller, _) = common::bins();
     let dir = std::env::temp_dir().join(format!("reach-train-det-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
-    let run = |threads: &str, name: &str| {
+    let run = |threads: &str, name: &str, extra: &[&str]| {
         let out = dir.join(name);
         let st = Command::new(&controller)
             .env("RAYON_NUM_THREADS", threads)
@@ -34,8 +35,9 @@ fn train_is_bit_for_bit_repeatable_across_thread_counts() {
                 "2",
                 "--seed",
                 "3",
-                "--out",
             ])
+            .args(extra)
+            .arg("--out")
             .arg(&out)
             .output()
             .expect("running reach-controller train");
@@ -46,9 +48,17 @@ fn train_is_bit_for_bit_repeatable_across_thread_counts() {
         );
         std::fs::read(out).unwrap()
     };
-    let a = run("1", "a.safetensors");
-    let b = run("2", "b.safetensors");
+    let a = run("1", "a.safetensors", &[]);
+    let b = run("2", "b.safetensors", &[]);
     assert!(a.len() > 1000);
     assert!(a == b, "the model differs between 1 and 2 threads");
+    // The same with rows from the start pool (`--starts`, a study option).
+    let c = run("1", "c.safetensors", &["--starts", "100"]);
+    let d = run("2", "d.safetensors", &["--starts", "100"]);
+    assert!(
+        c == d,
+        "with --starts the model differs between 1 and 2 threads"
+    );
+    assert!(c != a, "--starts changed nothing");
     let _ = std::fs::remove_dir_all(&dir);
 }

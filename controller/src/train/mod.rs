@@ -137,6 +137,9 @@ pub struct Overrides {
     /// Joint speed (rad/s) that ends a DAgger episode.
     #[arg(long)]
     pub dagger_max_speed: Option<f64>,
+    /// Train rows per fit drawn from the first 0.2 s of moves from rest (0 = none).
+    #[arg(long)]
+    pub starts: Option<usize>,
 }
 
 impl Overrides {
@@ -157,6 +160,7 @@ impl Overrides {
         rc.dagger_long = self.dagger_long.unwrap_or(rc.dagger_long);
         rc.dagger_payload = self.dagger_payload.unwrap_or(rc.dagger_payload);
         rc.dagger_max_speed = self.dagger_max_speed.unwrap_or(rc.dagger_max_speed);
+        rc.starts = self.starts.unwrap_or(rc.starts);
     }
 }
 
@@ -194,6 +198,30 @@ pub struct RecipeConfig {
     pub dagger_payload: usize,
     /// Joint speed (rad/s) that ends a DAgger episode.
     pub dagger_max_speed: f64,
+    /// Train rows per fit drawn from the first [`START_WINDOW_S`] of moves from rest (see
+    /// [`start_pool_config`]); 0 = none.
+    pub starts: usize,
+}
+
+/// The part of a move from rest that the start pool covers, s.
+pub const START_WINDOW_S: f64 = 0.2;
+
+/// The start pool: the teacher's first [`START_WINDOW_S`] of moves from rest at a fresh random
+/// workspace point to a random target (every 10th sample, random phase), 20 rows per move.
+///
+/// Why: in the paper's data a move's start (q̇ ≈ 0 with a large e) is one sample in a few
+/// thousand, so a uniform pick of 20k rows holds a few dozen of them, and the shipped network's
+/// torque error there was 8–10 Nm RMS (0.1–0.2 Nm mid-move; docs/learning.md). Those first
+/// milliseconds set the direction the arm leaves in.
+pub fn start_pool_config(starts: usize, seed: u64) -> GenConfig {
+    GenConfig {
+        samples: 100 * starts,
+        seed: seed.wrapping_add(5000),
+        stride: 10,
+        fresh_start: 1.0,
+        max_move_s: START_WINDOW_S,
+        ..GenConfig::default()
+    }
 }
 
 pub fn recipe(r: Recipe, seed: u64) -> RecipeConfig {
@@ -217,6 +245,7 @@ pub fn recipe(r: Recipe, seed: u64) -> RecipeConfig {
             dagger_long: 0,
             dagger_payload: 0,
             dagger_max_speed: 10.0,
+            starts: 0,
         },
         // The shipped recipe (docs/learning.md, variant J): samples spread over 25× more moves
         // than the paper's, ε = 0.005 for end accuracy, wide kernels (γ = 0.02) on 20k picks,
@@ -244,6 +273,9 @@ pub fn recipe(r: Recipe, seed: u64) -> RecipeConfig {
             dagger_long: 200,
             dagger_payload: 200,
             dagger_max_speed: 20.0,
+            // `--starts 2000` (variant K) fits the first 0.2 s of moves better but lost more
+            // arms frozen on fresh seeded moves (docs/learning.md), so it stays off.
+            starts: 0,
         },
     }
 }
@@ -358,8 +390,22 @@ pub fn run_recipe(rc: &RecipeConfig, progress: bool) -> Model {
         generation.stride,
         t.elapsed().as_secs_f64()
     );
-    let idx = fit::pick(d.len(), rc.fit.train_size, rc.fit.seed);
+    let starts = rc.starts.min(rc.fit.train_size / 3);
+    let idx = fit::pick(d.len(), rc.fit.train_size - starts, rc.fit.seed);
     let hold = d.select(&holdout_idx(d.len(), &idx, 20_000, rc.fit.seed));
+    let start_pool = if starts > 0 {
+        let p = data::generate(&start_pool_config(starts, rc.fit.seed));
+        eprintln!(
+            "start pool: {} rows from about {} moves from rest (first {START_WINDOW_S} s)",
+            p.len(),
+            p.len() / 20
+        );
+        p
+    } else {
+        Dataset::default()
+    };
+    // `starts` rows of the start pool, drawn afresh for each fit.
+    let start_rows = |k: u64| start_pool.select(&fit::pick(start_pool.len(), starts, k));
     let mut meta = HashMap::new();
     meta.insert("recipe_samples".into(), generation.samples.to_string());
     meta.insert("recipe_stride".into(), generation.stride.to_string());
@@ -374,14 +420,26 @@ pub fn run_recipe(rc: &RecipeConfig, progress: bool) -> Model {
     if rc.dagger_max_speed != 10.0 {
         meta.insert("dagger_max_speed".into(), rc.dagger_max_speed.to_string());
     }
+    if starts > 0 {
+        meta.insert("recipe_starts".into(), starts.to_string());
+        meta.insert("recipe_start_window_s".into(), START_WINDOW_S.to_string());
+    }
     meta.insert("recipe_perturb".into(), generation.perturb.to_string());
     meta.insert(
         "recipe_fresh_start".into(),
         generation.fresh_start.to_string(),
     );
-    let mut f = fit_and_report(&d, &idx, &hold, &rc.fit, meta.clone());
+    let mut f = if starts > 0 {
+        let mut first = d.select(&idx);
+        first.extend(&start_rows(rc.fit.seed + 900));
+        let all: Vec<usize> = (0..first.len()).collect();
+        fit_and_report(&first, &all, &hold, &rc.fit, meta.clone())
+    } else {
+        fit_and_report(&d, &idx, &hold, &rc.fit, meta.clone())
+    };
     // DAgger: aggregate every round's visited states (labelled by the teacher); each refit draws
-    // a third of the train set from the base data and two thirds from the aggregate.
+    // a third of the train set from the base data (start rows included) and two thirds from the
+    // aggregate.
     let base = d.select(&idx);
     let mut agg = Dataset::default();
     for round in 0..rc.dagger_rounds {
@@ -399,18 +457,26 @@ pub fn run_recipe(rc: &RecipeConfig, progress: bool) -> Model {
         );
         agg.extend(&extra);
         let keep = rc.fit.train_size / 3;
-        let mut train = base.select(&fit::pick(base.len(), keep, rc.fit.seed + round as u64));
+        let mut train = base.select(&fit::pick(
+            base.len(),
+            keep - starts,
+            rc.fit.seed + round as u64,
+        ));
+        if starts > 0 {
+            train.extend(&start_rows(rc.fit.seed + 901 + round as u64));
+        }
         let new = agg.select(&fit::pick(
             agg.len(),
             rc.fit.train_size - keep,
             rc.fit.seed + 77 + round as u64,
         ));
         eprintln!(
-            "dagger round {}: {} visited states labelled ({} aggregated), training on {} base + {} visited",
+            "dagger round {}: {} visited states labelled ({} aggregated), training on {} base ({} start rows) + {} visited",
             round + 1,
             extra.len(),
             agg.len(),
             train.len(),
+            starts,
             new.len()
         );
         train.extend(&new);
@@ -508,4 +574,39 @@ pub fn validate_main(a: ValidateArgs) -> ExitCode {
         print_validation(&rows, &s);
     }
     ExitCode::SUCCESS
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Share of rows still far (‖e‖ > 0.1 m) from the target.
+    fn far_share(d: &Dataset) -> f64 {
+        let n = (0..d.len())
+            .filter(|&i| {
+                let (x, _) = d.row(i);
+                (x[6] * x[6] + x[7] * x[7] + x[8] * x[8]).sqrt() > 0.1
+            })
+            .count();
+        n as f64 / d.len() as f64
+    }
+
+    /// The start pool is made of move starts: most of its rows are still far from the target,
+    /// against a minority in whole moves (which spend most of their time near the end).
+    #[test]
+    fn start_pool_rows_are_move_starts() {
+        let pool = data::generate(&start_pool_config(10, 3));
+        assert_eq!(pool.len(), 1000);
+        let whole_moves = data::generate(&GenConfig {
+            samples: 20_000,
+            seed: 3,
+            stride: 25,
+            fresh_start: 1.0,
+            ..GenConfig::default()
+        });
+        let (p, w) = (far_share(&pool), far_share(&whole_moves));
+        // Measured: 0.985 and 0.32.
+        assert!(p > 0.9, "start pool: {p:.3} of rows farther than 0.1 m");
+        assert!(w < 0.5, "whole moves: {w:.3} of rows farther than 0.1 m");
+    }
 }
