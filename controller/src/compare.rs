@@ -97,6 +97,11 @@ fn run_one(sc: &Scenario, which: usize, net: &Model, cfg: AdaptConfig, noise: f6
     r.expect("no log").moves[0]
 }
 
+/// A move's rise time relative to the teacher's (with the true payload) on the same move, − 1.
+fn rise_vs_teacher(m: &MoveMetrics, teacher: &MoveMetrics) -> f64 {
+    m.rise_s / teacher.rise_s - 1.0
+}
+
 pub fn main(a: CompareArgs) -> ExitCode {
     let model = match Model::load(&a.model) {
         Ok(m) => m,
@@ -134,7 +139,7 @@ pub fn main(a: CompareArgs) -> ExitCode {
                     sc.start, m.target, m.damping
                 );
                 for res in &results {
-                    let rise = (res[i].rise_s / results[0][i].rise_s - 1.0) * 100.0;
+                    let rise = rise_vs_teacher(&res[i], &results[0][i]) * 100.0;
                     print!(" {:.3} ({rise:+.1} %)", final_mm(&res[i]));
                 }
                 println!();
@@ -144,7 +149,7 @@ pub fn main(a: CompareArgs) -> ExitCode {
             let rise_rel: Vec<f64> = res
                 .iter()
                 .zip(&results[0])
-                .map(|(m, t)| (m.rise_s / t.rise_s - 1.0).abs())
+                .map(|(m, t)| rise_vs_teacher(m, t).abs())
                 .collect();
             let finals: Vec<f64> = res.iter().map(final_mm).collect();
             let paths: Vec<f64> = res.iter().map(|m| m.path_deviation * 1e3).collect();

@@ -317,14 +317,12 @@ pub fn generate_main(a: GenerateArgs) -> ExitCode {
 }
 
 fn fit_and_report(
-    all: &Dataset,
-    train_idx: &[usize],
+    train: &Dataset,
     holdout: &Dataset,
     cfg: &FitConfig,
     meta: HashMap<String, String>,
 ) -> fit::Fitted {
-    let train = all.select(train_idx);
-    let f = fit::fit(&train, cfg, meta);
+    let f = fit::fit(train, cfg, meta);
     let mut net = f.model.network();
     let r = fit::rmse(&mut net, holdout);
     eprintln!(
@@ -370,7 +368,7 @@ pub fn fit_main(a: FitArgs) -> ExitCode {
     let hold = d.select(&holdout_idx(d.len(), &idx, a.holdout, a.seed));
     let mut meta = HashMap::new();
     meta.insert("data".into(), a.data.display().to_string());
-    let f = fit_and_report(&d, &idx, &hold, &cfg, meta);
+    let f = fit_and_report(&d.select(&idx), &hold, &cfg, meta);
     if let Err(e) = f.model.save(&a.out) {
         return fail(e);
     }
@@ -429,18 +427,17 @@ pub fn run_recipe(rc: &RecipeConfig, progress: bool) -> Model {
         "recipe_fresh_start".into(),
         generation.fresh_start.to_string(),
     );
+    let base = d.select(&idx);
     let mut f = if starts > 0 {
-        let mut first = d.select(&idx);
+        let mut first = base.clone();
         first.extend(&start_rows(rc.fit.seed + 900));
-        let all: Vec<usize> = (0..first.len()).collect();
-        fit_and_report(&first, &all, &hold, &rc.fit, meta.clone())
+        fit_and_report(&first, &hold, &rc.fit, meta.clone())
     } else {
-        fit_and_report(&d, &idx, &hold, &rc.fit, meta.clone())
+        fit_and_report(&base, &hold, &rc.fit, meta.clone())
     };
     // DAgger: aggregate every round's visited states (labelled by the teacher); each refit draws
     // a third of the train set from the base data (start rows included) and two thirds from the
     // aggregate.
-    let base = d.select(&idx);
     let mut agg = Dataset::default();
     for round in 0..rc.dagger_rounds {
         let net = f.model.network();
@@ -480,8 +477,7 @@ pub fn run_recipe(rc: &RecipeConfig, progress: bool) -> Model {
             new.len()
         );
         train.extend(&new);
-        let all_idx: Vec<usize> = (0..train.len()).collect();
-        f = fit_and_report(&train, &all_idx, &hold, &rc.fit, meta.clone());
+        f = fit_and_report(&train, &hold, &rc.fit, meta.clone());
     }
     f.model
 }
