@@ -49,6 +49,8 @@ enum Cmd {
     Train(train::TrainArgs),
     /// Runs the frozen network and the teacher on seeded random moves from rest and compares.
     Validate(train::ValidateArgs),
+    /// A model's torque error on labelled data by kind of state (move start, moving, at rest).
+    Eval(train::eval::EvalArgs),
     /// Draws stick diagrams, tip error and torques of a trajectory log (PNG or SVG).
     Plot(plot::PlotArgs),
     /// Teacher (true/nominal payload), frozen and adaptive network, Slotine-Li side by side on
@@ -132,6 +134,7 @@ fn main() -> ExitCode {
         Cmd::Fit(a) => train::fit_main(a),
         Cmd::Train(a) => train::train_main(a),
         Cmd::Validate(a) => train::validate_main(a),
+        Cmd::Eval(a) => train::eval::main(a),
         Cmd::Plot(a) => plot::main(a),
         Cmd::Compare(a) => compare::main(a),
     }

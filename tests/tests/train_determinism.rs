@@ -1,6 +1,6 @@
 //! `reach-controller train` gives the same model file, byte for byte, for a seed, whatever the
 //! thread count (a small recipe; the shipped model is rebuilt by the same code path), also with
-//! the start pool of `--starts`.
+//! the start pool of `--starts` and with the per-row tubes of `--epsilon-end`.
 
 #[path = "faults_common.rs"]
 mod common;
@@ -60,5 +60,13 @@ fn train_is_bit_for_bit_repeatable_across_thread_counts() {
         "with --starts the model differs between 1 and 2 threads"
     );
     assert!(c != a, "--starts changed nothing");
+    // The same with a narrower tube for the rows near the end of a move (`--epsilon-end`).
+    let e = run("1", "e.safetensors", &["--epsilon-end", "0.002"]);
+    let f = run("2", "f.safetensors", &["--epsilon-end", "0.002"]);
+    assert!(
+        e == f,
+        "with --epsilon-end the model differs between 1 and 2 threads"
+    );
+    assert!(e != a, "--epsilon-end changed nothing");
     let _ = std::fs::remove_dir_all(&dir);
 }

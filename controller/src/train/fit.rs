@@ -22,7 +22,13 @@ pub struct FitConfig {
     pub seed: u64,
     pub tol: f64,
     pub cache_mb: usize,
+    /// ε for the rows near the end of a move (‖e‖ < [`END_RADIUS_M`]); `None`: `epsilon`
+    /// everywhere. A narrower tube there is a tighter static fit, which sets the final error.
+    pub epsilon_end: Option<f64>,
 }
+
+/// The rows that `FitConfig::epsilon_end` applies to: tip error below this, m.
+pub const END_RADIUS_M: f64 = 0.01;
 
 impl Default for FitConfig {
     fn default() -> Self {
@@ -34,6 +40,7 @@ impl Default for FitConfig {
             seed: 1,
             tol: 1e-3,
             cache_mb: 2048,
+            epsilon_end: None,
         }
     }
 }
@@ -107,7 +114,21 @@ pub fn fit(train: &Dataset, cfg: &FitConfig, meta: HashMap<String, String>) -> F
         ..SvrParams::default()
     };
     let t = std::time::Instant::now();
-    let f = reach_svr::fit_three(&xn, DIM, [&yn[0], &yn[1], &yn[2]], &p);
+    let ys = [&yn[0][..], &yn[1][..], &yn[2][..]];
+    let f = match cfg.epsilon_end {
+        None => reach_svr::fit_three(&xn, DIM, ys, &p),
+        Some(end) => {
+            let eps: Vec<f64> = train
+                .x
+                .chunks_exact(DIM)
+                .map(|r| {
+                    let e = (r[6] * r[6] + r[7] * r[7] + r[8] * r[8]).sqrt();
+                    if e < END_RADIUS_M { end } else { cfg.epsilon }
+                })
+                .collect();
+            reach_svr::fit_three_with_eps(&xn, DIM, ys, &p, &eps)
+        }
+    };
     let seconds = t.elapsed().as_secs_f64();
     let centers = f.centers(&xn, DIM);
     let mut metadata = meta;
@@ -125,6 +146,10 @@ pub fn fit(train: &Dataset, cfg: &FitConfig, meta: HashMap<String, String>) -> F
         ),
     ] {
         metadata.insert(k.into(), v);
+    }
+    if let Some(end) = cfg.epsilon_end {
+        metadata.insert("epsilon_end".into(), end.to_string());
+        metadata.insert("epsilon_end_radius_m".into(), END_RADIUS_M.to_string());
     }
     let model = Model {
         params: RbfParams {

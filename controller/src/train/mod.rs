@@ -1,6 +1,7 @@
 //! Training: data generation, the ε-SVR fit, closed-loop validation and DAgger rounds.
 
 pub mod data;
+pub mod eval;
 pub mod fit;
 pub mod validate;
 
@@ -52,6 +53,9 @@ pub struct FitArgs {
     /// ε of the insensitive tube, on z-scored outputs.
     #[arg(long, default_value_t = 0.01)]
     pub epsilon: f64,
+    /// ε for the rows near the end of a move (tip error below 1 cm); default: --epsilon.
+    #[arg(long)]
+    pub epsilon_end: Option<f64>,
     /// Box constraint C of the SVR.
     #[arg(long, default_value_t = 100.0)]
     pub c: f64,
@@ -121,6 +125,9 @@ pub struct Overrides {
     pub epsilon: Option<f64>,
     #[arg(long)]
     pub c: Option<f64>,
+    /// ε for train rows near the end of a move (tip error below 1 cm).
+    #[arg(long)]
+    pub epsilon_end: Option<f64>,
     /// DAgger rounds, moves per round, and recording stride.
     #[arg(long)]
     pub dagger_rounds: Option<usize>,
@@ -154,6 +161,7 @@ impl Overrides {
         f.gamma = self.gamma.unwrap_or(f.gamma);
         f.epsilon = self.epsilon.unwrap_or(f.epsilon);
         f.c = self.c.unwrap_or(f.c);
+        f.epsilon_end = self.epsilon_end.or(f.epsilon_end);
         rc.dagger_rounds = self.dagger_rounds.unwrap_or(rc.dagger_rounds);
         rc.dagger_moves = self.dagger_moves.unwrap_or(rc.dagger_moves);
         rc.dagger_stride = self.dagger_stride.unwrap_or(rc.dagger_stride);
@@ -356,12 +364,16 @@ pub fn fit_main(a: FitArgs) -> ExitCode {
     if !(a.gamma > 0.0 && a.c > 0.0 && a.epsilon >= 0.0) {
         return fail("--gamma and --c must be > 0, --epsilon >= 0");
     }
+    if a.epsilon_end.is_some_and(|e| !(e >= 0.0 && e.is_finite())) {
+        return fail("--epsilon-end must be a finite number >= 0");
+    }
     let cfg = FitConfig {
         train_size: a.train_size,
         gamma: a.gamma,
         epsilon: a.epsilon,
         c: a.c,
         seed: a.seed,
+        epsilon_end: a.epsilon_end,
         ..FitConfig::default()
     };
     let idx = fit::pick(d.len(), a.train_size, a.seed);
@@ -531,6 +543,13 @@ fn print_validation(rows: &[validate::Compared], s: &validate::Summary) {
 pub fn train_main(a: TrainArgs) -> ExitCode {
     let mut rc = recipe(a.recipe, a.seed);
     a.over.apply(&mut rc);
+    if rc
+        .fit
+        .epsilon_end
+        .is_some_and(|e| !(e >= 0.0 && e.is_finite()))
+    {
+        return fail("--epsilon-end must be a finite number >= 0");
+    }
     eprintln!("recipe: {rc:?}");
     let model = run_recipe(&rc, !a.quiet);
     let mut model = model;

@@ -185,7 +185,7 @@ pub fn fit_one(x: &[f64], d: usize, y: &[f64], p: &SvrParams) -> SvrSolution {
         running: &running,
         threads: rayon::current_num_threads(),
     };
-    solution(smo::solve(&cache, y, &settings(p), &par))
+    solution(smo::solve(&cache, y, None, &settings(p), &par))
 }
 
 /// Trains three outputs sharing `x` and returns them merged as one RBF
@@ -196,7 +196,42 @@ pub fn fit_one(x: &[f64], d: usize, y: &[f64], p: &SvrParams) -> SvrSolution {
 /// # Panics
 /// On inconsistent shapes, non-finite inputs or invalid parameters.
 pub fn fit_three(x: &[f64], d: usize, y: [&[f64]; 3], p: &SvrParams) -> RbfFit {
+    fit_three_impl(x, d, y, p, None)
+}
+
+/// [`fit_three`] with a tube half-width per row: row `i` costs nothing while its prediction
+/// is within `eps_rows[i]` of its target (`p.epsilon` is not used). The dual is LIBSVM's with
+/// the linear term `ε_i ∓ y_i` per point instead of one ε, so every step of the solver is
+/// unchanged; with every `eps_rows[i] == p.epsilon` the solution is bit-identical to
+/// [`fit_three`]'s. Used to fit some states (the end of a move) more tightly than the rest.
+///
+/// # Panics
+/// As [`fit_three`], and if `eps_rows` is not one finite, non-negative value per row.
+pub fn fit_three_with_eps(
+    x: &[f64],
+    d: usize,
+    y: [&[f64]; 3],
+    p: &SvrParams,
+    eps_rows: &[f64],
+) -> RbfFit {
+    assert!(
+        eps_rows.iter().all(|e| e.is_finite() && *e >= 0.0),
+        "eps_rows must be finite and non-negative"
+    );
+    fit_three_impl(x, d, y, p, Some(eps_rows))
+}
+
+fn fit_three_impl(
+    x: &[f64],
+    d: usize,
+    y: [&[f64]; 3],
+    p: &SvrParams,
+    eps_rows: Option<&[f64]>,
+) -> RbfFit {
     let n = check(x, d, p);
+    if let Some(e) = eps_rows {
+        assert_eq!(e.len(), n, "eps_rows must have one value per row of x");
+    }
     for yo in y {
         assert_eq!(yo.len(), n, "each y must have one value per row of x");
         assert!(yo.iter().all(|v| v.is_finite()), "y must be finite");
@@ -214,7 +249,7 @@ pub fn fit_three(x: &[f64], d: usize, y: [&[f64]; 3], p: &SvrParams) -> RbfFit {
             .map(|yo| {
                 let (cache, s, par, running) = (&cache, &s, &par, &running);
                 scope.spawn(move || {
-                    let o = smo::solve(cache, yo, s, par);
+                    let o = smo::solve(cache, yo, eps_rows, s, par);
                     running.fetch_sub(1, Ordering::Relaxed);
                     o
                 })
@@ -302,6 +337,7 @@ mod tests {
                 smo::solve(
                     &cache,
                     &ds.y[1],
+                    None,
                     &smo::Settings {
                         rows,
                         ..settings(&p)
@@ -336,7 +372,7 @@ mod tests {
                 path,
                 ..settings(&p)
             };
-            let o = smo::solve(&cache, &ds.y[0], &s, &par);
+            let o = smo::solve(&cache, &ds.y[0], None, &s, &par);
             if let Some(f) = &first {
                 assert_eq!(f.coef, o.coef, "{path:?}");
                 assert_eq!(f.bias, o.bias);

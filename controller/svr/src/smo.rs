@@ -76,7 +76,9 @@ struct Smo<'a> {
     n: usize,
     active: usize,
     c: f64,
-    eps: f64,
+    /// ε of each point, in solver order (one value for every point unless the caller
+    /// passed per-row tubes).
+    eps: Vec<f64>,
     tol: f64,
     /// Position → original row index.
     perm: Vec<u32>,
@@ -139,9 +141,20 @@ pub(crate) struct Settings {
     pub rows: RowPolicy,
 }
 
-pub(crate) fn solve(cache: &RowCache, y: &[f64], s: &Settings, par: &Par<'_>) -> Outcome {
+/// Solves one output. `eps_rows`: the tube half-width of each row (original order), or
+/// `None` for `s.epsilon` everywhere.
+pub(crate) fn solve(
+    cache: &RowCache,
+    y: &[f64],
+    eps_rows: Option<&[f64]>,
+    s: &Settings,
+    par: &Par<'_>,
+) -> Outcome {
     let n = cache.n();
     assert_eq!(y.len(), n, "y must have one value per row of x");
+    if let Some(e) = eps_rows {
+        assert_eq!(e.len(), n, "eps_rows must have one value per row of x");
+    }
     if n == 0 {
         return Outcome {
             coef: Vec::new(),
@@ -154,7 +167,10 @@ pub(crate) fn solve(cache: &RowCache, y: &[f64], s: &Settings, par: &Par<'_>) ->
         n,
         active: n,
         c: s.c,
-        eps: s.epsilon,
+        eps: match eps_rows {
+            Some(e) => e.to_vec(),
+            None => vec![s.epsilon; n],
+        },
         tol: s.tol,
         perm: (0..n as u32).collect(),
         f: y.iter().map(|&v| -v).collect(),
@@ -196,7 +212,7 @@ pub(crate) fn solve(cache: &RowCache, y: &[f64], s: &Settings, par: &Par<'_>) ->
 
 impl Smo<'_> {
     fn set_offsets(&mut self, k: usize) {
-        let (a, b, c, e) = (self.ap[k], self.an[k], self.c, self.eps);
+        let (a, b, c, e) = (self.ap[k], self.an[k], self.c, self.eps[k]);
         self.uoff[k] = if b > 0.0 {
             e
         } else if a < c {
@@ -304,6 +320,7 @@ impl Smo<'_> {
             &mut self.ap,
             &mut self.an,
             &mut self.y,
+            &mut self.eps,
             &mut self.uoff,
             &mut self.loff,
         ] {
@@ -414,8 +431,8 @@ impl Smo<'_> {
                 Some(r) => r[j.pos],
                 None => self.bi[j.pos],
             } as f64;
-        let gi = i.sign * self.f[i.pos] + self.eps;
-        let gj = j.sign * self.f[j.pos] + self.eps;
+        let gi = i.sign * self.f[i.pos] + self.eps[i.pos];
+        let gj = j.sign * self.f[j.pos] + self.eps[j.pos];
         let old_ai = self.alpha(i);
         let old_aj = self.alpha(j);
         let (mut ai, mut aj) = (old_ai, old_aj);
@@ -534,7 +551,7 @@ impl Smo<'_> {
     }
 
     fn be_shrunk(&self, k: usize, g1: f64, g2: f64) -> bool {
-        let (f, e, c) = (self.f[k], self.eps, self.c);
+        let (f, e, c) = (self.f[k], self.eps[k], self.c);
         let plus = if self.ap[k] >= c {
             -f - e > g1
         } else if self.ap[k] <= 0.0 {
@@ -639,11 +656,11 @@ impl Smo<'_> {
     }
 
     fn rho(&self) -> f64 {
-        let (c, e) = (self.c, self.eps);
+        let c = self.c;
         let (mut ub, mut lb, mut sum, mut nfree) = (INF, -INF, 0.0, 0usize);
         debug_assert_eq!(self.active, self.n);
         for k in 0..self.n {
-            let f = self.f[k];
+            let (f, e) = (self.f[k], self.eps[k]);
             // α (y = +1): yG = F + ε.
             let yg = f + e;
             if self.ap[k] >= c {
@@ -674,10 +691,9 @@ impl Smo<'_> {
 
     /// LIBSVM's `Σ α_v (G_v + p_v) / 2` over all 2n variables.
     fn objective(&self) -> f64 {
-        let e = self.eps;
         let mut v = 0.0;
         for k in 0..self.n {
-            let (f, y) = (self.f[k], self.y[k]);
+            let (f, y, e) = (self.f[k], self.y[k], self.eps[k]);
             v += self.ap[k] * (f + e + e - y);
             v += self.an[k] * (-f + e + e + y);
         }

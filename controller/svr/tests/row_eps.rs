@@ -1,0 +1,69 @@
+//! Per-row tubes (`fit_three_with_eps`): the same solution as `fit_three` when every row has
+//! the same ε, the KKT conditions of the per-row dual at the solution, and a tighter fit
+//! where the tube is narrower.
+
+use reach_svr::synth::arm_like;
+use reach_svr::{SvrParams, fit_three, fit_three_with_eps, predict};
+
+#[test]
+fn uniform_row_tubes_are_the_plain_fit() {
+    let ds = arm_like(900, 10, 8, 0.01);
+    let p = SvrParams::default();
+    let a = fit_three(&ds.x, ds.d, ds.ys(), &p);
+    let b = fit_three_with_eps(&ds.x, ds.d, ds.ys(), &p, &vec![p.epsilon; 900]);
+    assert_eq!(a.support, b.support);
+    assert_eq!(a.weights, b.weights);
+    assert_eq!(a.bias, b.bias);
+    assert_eq!(a.per_output, b.per_output);
+}
+
+#[test]
+fn row_tubes_meet_the_kkt_conditions_and_tighten_the_fit() {
+    let n = 1000;
+    let ds = arm_like(n, 10, 12, 0.002);
+    let p = SvrParams {
+        epsilon: 0.05,
+        tol: 1e-4,
+        ..SvrParams::default()
+    };
+    // Every third row gets a tube ten times narrower.
+    let eps: Vec<f64> = (0..n)
+        .map(|i| if i % 3 == 0 { 0.005 } else { 0.05 })
+        .collect();
+    let wide = fit_three(&ds.x, ds.d, ds.ys(), &p);
+    let fit = fit_three_with_eps(&ds.x, ds.d, ds.ys(), &p, &eps);
+    let centers = fit.centers(&ds.x, ds.d);
+    let (mut tight_wide, mut tight_row) = (0.0, 0.0);
+    let centers_wide = wide.centers(&ds.x, ds.d);
+    for o in 0..3 {
+        let sol = &fit.per_output[o];
+        for (i, &e) in eps.iter().enumerate() {
+            let x = &ds.x[i * ds.d..(i + 1) * ds.d];
+            let f = predict(x, &centers, ds.d, &fit.weights, fit.bias, p.gamma)[o];
+            // Residual r = f − y; with β = α − α*: β = 0 ⇒ |r| ≤ ε_i, 0 < β < C ⇒ r = −ε_i,
+            // β = C ⇒ r ≤ −ε_i, and the mirror images for β < 0 (up to the stopping tolerance).
+            let r = f - ds.y[o][i];
+            let (b, tol) = (sol.coef[i], 2e-3);
+            if b == 0.0 {
+                assert!(r.abs() <= e + tol, "out {o} row {i}: β 0, r {r}, ε {e}");
+            } else if b > 0.0 && b < p.c {
+                assert!((r + e).abs() <= tol, "out {o} row {i}: β {b}, r {r}, ε {e}");
+            } else if b >= p.c {
+                assert!(r <= -e + tol, "out {o} row {i}: β C, r {r}, ε {e}");
+            } else if b < 0.0 && b > -p.c {
+                assert!((r - e).abs() <= tol, "out {o} row {i}: β {b}, r {r}, ε {e}");
+            } else {
+                assert!(r >= e - tol, "out {o} row {i}: β −C, r {r}, ε {e}");
+            }
+            if i % 3 == 0 {
+                let fw = predict(x, &centers_wide, ds.d, &wide.weights, wide.bias, p.gamma)[o];
+                tight_wide += (fw - ds.y[o][i]).powi(2);
+                tight_row += r * r;
+            }
+        }
+    }
+    assert!(
+        tight_row < 0.5 * tight_wide,
+        "narrow-tube rows: squared error {tight_row} with their tube, {tight_wide} without"
+    );
+}
