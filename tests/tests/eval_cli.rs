@@ -4,6 +4,7 @@
 #[path = "faults_common.rs"]
 mod common;
 
+use std::path::Path;
 use std::process::Command;
 
 #[test]
@@ -24,13 +25,16 @@ fn eval_reports_the_error_by_kind_of_state() {
         String::from_utf8_lossy(&st.stderr)
     );
     let model = common::workspace_root().join("models/default.safetensors");
-    let out = Command::new(&controller)
-        .args(["eval", "--json", "--model"])
-        .arg(&model)
-        .arg("--data")
-        .arg(&data)
-        .output()
-        .expect("running reach-controller eval");
+    let eval = |data: &Path| {
+        Command::new(&controller)
+            .args(["eval", "--json", "--model"])
+            .arg(&model)
+            .arg("--data")
+            .arg(data)
+            .output()
+            .expect("running reach-controller eval")
+    };
+    let out = eval(&data);
     assert!(
         out.status.success(),
         "{}",
@@ -61,13 +65,7 @@ fn eval_reports_the_error_by_kind_of_state() {
     assert!(v["tube_nm"][1].as_f64().unwrap() > 0.0);
 
     let missing = dir.join("nope.bin");
-    let out = Command::new(&controller)
-        .args(["eval", "--model"])
-        .arg(&model)
-        .arg("--data")
-        .arg(&missing)
-        .output()
-        .unwrap();
+    let out = eval(&missing);
     assert_eq!(out.status.code(), Some(2));
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("nope.bin"), "{err}");

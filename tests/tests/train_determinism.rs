@@ -52,21 +52,16 @@ fn train_is_bit_for_bit_repeatable_across_thread_counts() {
     let b = run("2", "b.safetensors", &[]);
     assert!(a.len() > 1000);
     assert!(a == b, "the model differs between 1 and 2 threads");
-    // The same with rows from the start pool (`--starts`, a study option).
-    let c = run("1", "c.safetensors", &["--starts", "100"]);
-    let d = run("2", "d.safetensors", &["--starts", "100"]);
-    assert!(
-        c == d,
-        "with --starts the model differs between 1 and 2 threads"
-    );
-    assert!(c != a, "--starts changed nothing");
-    // The same with a narrower tube for the rows near the end of a move (`--epsilon-end`).
-    let e = run("1", "e.safetensors", &["--epsilon-end", "0.002"]);
-    let f = run("2", "f.safetensors", &["--epsilon-end", "0.002"]);
-    assert!(
-        e == f,
-        "with --epsilon-end the model differs between 1 and 2 threads"
-    );
-    assert!(e != a, "--epsilon-end changed nothing");
+    // The same with the study options: rows from the start pool (`--starts`) and a narrower
+    // tube for the rows near the end of a move (`--epsilon-end`).
+    for (flag, value) in [("--starts", "100"), ("--epsilon-end", "0.002")] {
+        let one = run("1", "one.safetensors", &[flag, value]);
+        let two = run("2", "two.safetensors", &[flag, value]);
+        assert!(
+            one == two,
+            "with {flag} the model differs between 1 and 2 threads"
+        );
+        assert!(one != a, "{flag} changed nothing");
+    }
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -25,6 +25,12 @@ pub const HEADER: &str = "q1,q2,q3,qd1,qd2,qd3,e1,e2,e3,damping,tau1,tau2,tau3";
 const MAGIC: &[u8; 8] = b"REACHDAT";
 const COLS: usize = DIM + OUT;
 
+/// ‖q̇‖ (rad/s) and ‖r − r_d‖ (m) of an input row `x` = [q, q̇, r − r_d, C].
+pub fn speed_and_error(x: &[f64]) -> (f64, f64) {
+    let n = |a: &[f64]| a.iter().map(|v| v * v).sum::<f64>().sqrt();
+    (n(&x[3..6]), n(&x[6..9]))
+}
+
 /// Input/output pairs, row-major.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct Dataset {

@@ -12,7 +12,7 @@ use rayon::prelude::*;
 use reach_shared::model::Model;
 use reach_shared::rbf::{DIM, OUT};
 
-use super::data::Dataset;
+use super::data::{Dataset, speed_and_error};
 
 /// `eval`: torque error of a model by kind of state.
 #[derive(Debug, clap::Args)]
@@ -37,49 +37,44 @@ pub struct StateClass {
     pub e: (f64, f64),
 }
 
+const INF: f64 = f64::INFINITY;
+
 /// The classes reported (docs/learning.md, "Move starts"); bounds are half-open `[lo, hi)`.
 pub const CLASSES: [StateClass; 7] = [
-    StateClass {
-        name: "all",
-        qd: (0.0, f64::INFINITY),
-        e: (0.0, f64::INFINITY),
-    },
-    StateClass {
-        name: "rest start: |qd| < 0.3, |e| > 0.2 m",
-        qd: (0.0, 0.3),
-        e: (0.2, f64::INFINITY),
-    },
-    StateClass {
-        name: "near a start: |qd| < 1, |e| > 0.2 m",
-        qd: (0.0, 1.0),
-        e: (0.2, f64::INFINITY),
-    },
-    StateClass {
-        name: "moving: |qd| > 1 rad/s",
-        qd: (1.0, f64::INFINITY),
-        e: (0.0, f64::INFINITY),
-    },
-    StateClass {
-        name: "mid-move: 1 cm < |e| < 0.2 m",
-        qd: (0.0, f64::INFINITY),
-        e: (0.01, 0.2),
-    },
-    StateClass {
-        name: "near the end: |e| < 1 cm",
-        qd: (0.0, f64::INFINITY),
-        e: (0.0, 0.01),
-    },
-    StateClass {
-        name: "at rest on target: |e| < 2 mm, |qd| < 0.02",
-        qd: (0.0, 0.02),
-        e: (0.0, 0.002),
-    },
+    StateClass::new("all", (0.0, INF), (0.0, INF)),
+    StateClass::new(
+        "rest start: |qd| < 0.3, |e| > 0.2 m",
+        (0.0, 0.3),
+        (0.2, INF),
+    ),
+    StateClass::new(
+        "near a start: |qd| < 1, |e| > 0.2 m",
+        (0.0, 1.0),
+        (0.2, INF),
+    ),
+    StateClass::new("moving: |qd| > 1 rad/s", (1.0, INF), (0.0, INF)),
+    StateClass::new("mid-move: 1 cm < |e| < 0.2 m", (0.0, INF), (0.01, 0.2)),
+    StateClass::new("near the end: |e| < 1 cm", (0.0, INF), (0.0, 0.01)),
+    StateClass::new(
+        "at rest on target: |e| < 2 mm, |qd| < 0.02",
+        (0.0, 0.02),
+        (0.0, 0.002),
+    ),
 ];
 
 impl StateClass {
-    pub fn contains(&self, x: &[f64; DIM]) -> bool {
-        let n = |a: &[f64]| a.iter().map(|v| v * v).sum::<f64>().sqrt();
-        let (qd, e) = (n(&x[3..6]), n(&x[6..9]));
+    const fn new(name: &'static str, qd: (f64, f64), e: (f64, f64)) -> StateClass {
+        StateClass { name, qd, e }
+    }
+
+    #[cfg(test)]
+    fn contains(&self, x: &[f64; DIM]) -> bool {
+        let (qd, e) = speed_and_error(x);
+        self.holds(qd, e)
+    }
+
+    /// Whether a state with joint speed `qd` and tip error `e` is in the class.
+    fn holds(&self, qd: f64, e: f64) -> bool {
         qd >= self.qd.0 && qd < self.qd.1 && e >= self.e.0 && e < self.e.1
     }
 }
@@ -99,19 +94,21 @@ type Acc = ([f64; OUT], [f64; OUT], usize);
 /// The model's prediction error (prediction − label) on every row, per class.
 pub fn by_class(model: &Model, data: &Dataset) -> Vec<ClassError> {
     const CHUNK: usize = 4096;
-    let rows: Vec<usize> = (0..data.len()).collect();
-    // Per chunk: (sum of squares, max |err|, rows) per class, merged in chunk order so the
-    // figures do not depend on the thread count.
-    let parts: Vec<Vec<Acc>> = rows
-        .par_chunks(CHUNK)
-        .map(|chunk| {
+    // Per chunk of rows: (sum of squares, max |err|, rows) per class, merged in chunk order so
+    // the figures do not depend on the thread count.
+    let parts: Vec<Vec<Acc>> = data
+        .x
+        .par_chunks(CHUNK * DIM)
+        .zip(data.y.par_chunks(CHUNK * OUT))
+        .map(|(xs, ys)| {
             let mut net = model.network();
             let mut acc: Vec<Acc> = vec![([0.0; OUT], [0.0; OUT], 0); CLASSES.len()];
-            for &i in chunk {
-                let (x, y) = data.row(i);
-                let p = net.predict(&x);
+            for (x, y) in xs.chunks_exact(DIM).zip(ys.chunks_exact(OUT)) {
+                let x: &[f64; DIM] = x.try_into().expect("rows of DIM");
+                let p = net.predict(x);
+                let (qd, e) = speed_and_error(x);
                 for (c, a) in CLASSES.iter().zip(acc.iter_mut()) {
-                    if c.contains(&x) {
+                    if c.holds(qd, e) {
                         for o in 0..OUT {
                             let d = p[o] - y[o];
                             a.0[o] += d * d;

@@ -122,8 +122,11 @@ pub fn fit(train: &Dataset, cfg: &FitConfig, meta: HashMap<String, String>) -> F
                 .x
                 .chunks_exact(DIM)
                 .map(|r| {
-                    let e = (r[6] * r[6] + r[7] * r[7] + r[8] * r[8]).sqrt();
-                    if e < END_RADIUS_M { end } else { cfg.epsilon }
+                    if super::data::speed_and_error(r).1 < END_RADIUS_M {
+                        end
+                    } else {
+                        cfg.epsilon
+                    }
                 })
                 .collect();
             reach_svr::fit_three_with_eps(&xn, DIM, ys, &p, &eps)

@@ -293,6 +293,16 @@ fn fail(msg: impl std::fmt::Display) -> ExitCode {
     ExitCode::from(2)
 }
 
+/// `--epsilon-end` of `fit` and `train`: absent, or a finite number ≥ 0.
+fn check_epsilon_end(e: Option<f64>) -> Result<(), ExitCode> {
+    match e {
+        Some(e) if !(e >= 0.0 && e.is_finite()) => {
+            Err(fail("--epsilon-end must be a finite number >= 0"))
+        }
+        _ => Ok(()),
+    }
+}
+
 pub fn generate_main(a: GenerateArgs) -> ExitCode {
     if a.stride == 0 || a.samples == 0 {
         return fail("--samples and --stride must be at least 1");
@@ -364,8 +374,8 @@ pub fn fit_main(a: FitArgs) -> ExitCode {
     if !(a.gamma > 0.0 && a.c > 0.0 && a.epsilon >= 0.0) {
         return fail("--gamma and --c must be > 0, --epsilon >= 0");
     }
-    if a.epsilon_end.is_some_and(|e| !(e >= 0.0 && e.is_finite())) {
-        return fail("--epsilon-end must be a finite number >= 0");
+    if let Err(e) = check_epsilon_end(a.epsilon_end) {
+        return e;
     }
     let cfg = FitConfig {
         train_size: a.train_size,
@@ -414,7 +424,7 @@ pub fn run_recipe(rc: &RecipeConfig, progress: bool) -> Model {
     } else {
         Dataset::default()
     };
-    // `starts` rows of the start pool, drawn afresh for each fit.
+    // `starts` rows of the start pool, drawn afresh for each fit (none when `starts` is 0).
     let start_rows = |k: u64| start_pool.select(&fit::pick(start_pool.len(), starts, k));
     let mut meta = HashMap::new();
     meta.insert("recipe_samples".into(), generation.samples.to_string());
@@ -440,13 +450,9 @@ pub fn run_recipe(rc: &RecipeConfig, progress: bool) -> Model {
         generation.fresh_start.to_string(),
     );
     let base = d.select(&idx);
-    let mut f = if starts > 0 {
-        let mut first = base.clone();
-        first.extend(&start_rows(rc.fit.seed + 900));
-        fit_and_report(&first, &hold, &rc.fit, meta.clone())
-    } else {
-        fit_and_report(&base, &hold, &rc.fit, meta.clone())
-    };
+    let mut first = base.clone();
+    first.extend(&start_rows(rc.fit.seed + 900));
+    let mut f = fit_and_report(&first, &hold, &rc.fit, meta.clone());
     // DAgger: aggregate every round's visited states (labelled by the teacher); each refit draws
     // a third of the train set from the base data (start rows included) and two thirds from the
     // aggregate.
@@ -471,9 +477,7 @@ pub fn run_recipe(rc: &RecipeConfig, progress: bool) -> Model {
             keep - starts,
             rc.fit.seed + round as u64,
         ));
-        if starts > 0 {
-            train.extend(&start_rows(rc.fit.seed + 901 + round as u64));
-        }
+        train.extend(&start_rows(rc.fit.seed + 901 + round as u64));
         let new = agg.select(&fit::pick(
             agg.len(),
             rc.fit.train_size - keep,
@@ -543,12 +547,8 @@ fn print_validation(rows: &[validate::Compared], s: &validate::Summary) {
 pub fn train_main(a: TrainArgs) -> ExitCode {
     let mut rc = recipe(a.recipe, a.seed);
     a.over.apply(&mut rc);
-    if rc
-        .fit
-        .epsilon_end
-        .is_some_and(|e| !(e >= 0.0 && e.is_finite()))
-    {
-        return fail("--epsilon-end must be a finite number >= 0");
+    if let Err(e) = check_epsilon_end(rc.fit.epsilon_end) {
+        return e;
     }
     eprintln!("recipe: {rc:?}");
     let model = run_recipe(&rc, !a.quiet);
@@ -598,10 +598,7 @@ mod tests {
     /// Share of rows still far (‖e‖ > 0.1 m) from the target.
     fn far_share(d: &Dataset) -> f64 {
         let n = (0..d.len())
-            .filter(|&i| {
-                let (x, _) = d.row(i);
-                (x[6] * x[6] + x[7] * x[7] + x[8] * x[8]).sqrt() > 0.1
-            })
+            .filter(|&i| data::speed_and_error(&d.row(i).0).1 > 0.1)
             .count();
         n as f64 / d.len() as f64
     }
