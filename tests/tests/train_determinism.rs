@@ -1,6 +1,7 @@
 //! `reach-controller train` gives the same model file, byte for byte, for a seed, whatever the
 //! thread count (a small recipe; the shipped model is rebuilt by the same code path), also with
-//! the start pool of `--starts` and with the per-row tubes of `--epsilon-end`.
+//! the start pool of `--starts`, the per-row tubes of `--epsilon-end` and the fixed output
+//! normalisation of `--output-scale base`.
 
 #[path = "faults_common.rs"]
 mod common;
@@ -53,8 +54,13 @@ fn train_is_bit_for_bit_repeatable_across_thread_counts() {
     assert!(a.len() > 1000);
     assert!(a == b, "the model differs between 1 and 2 threads");
     // The same with the study options: rows from the start pool (`--starts`) and a narrower
-    // tube for the rows near the end of a move (`--epsilon-end`).
-    for (flag, value) in [("--starts", "100"), ("--epsilon-end", "0.002")] {
+    // tube for the rows near the end of a move (`--epsilon-end`), the base data's output
+    // normalisation for every fit (`--output-scale base`).
+    for (flag, value) in [
+        ("--starts", "100"),
+        ("--epsilon-end", "0.002"),
+        ("--output-scale", "base"),
+    ] {
         let one = run("1", "one.safetensors", &[flag, value]);
         let two = run("2", "two.safetensors", &[flag, value]);
         assert!(

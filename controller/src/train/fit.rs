@@ -25,6 +25,10 @@ pub struct FitConfig {
     /// ε for the rows near the end of a move (‖e‖ < [`END_RADIUS_M`]); `None`: `epsilon`
     /// everywhere. A narrower tube there is a tighter static fit, which sets the final error.
     pub epsilon_end: Option<f64>,
+    /// Output normalisation (mean, scale per joint, Nm) to use instead of the train set's own.
+    /// The ε-tube is in these units, so a recipe whose later train sets are dominated by larger
+    /// torques (DAgger states) can keep the tube, in Nm, of its base data.
+    pub output_norm: Option<([f64; OUT], [f64; OUT])>,
 }
 
 /// The rows that `FitConfig::epsilon_end` applies to: tip error below this, m.
@@ -41,6 +45,7 @@ impl Default for FitConfig {
             tol: 1e-3,
             cache_mb: 2048,
             epsilon_end: None,
+            output_norm: None,
         }
     }
 }
@@ -92,7 +97,10 @@ pub struct Fitted {
 pub fn fit(train: &Dataset, cfg: &FitConfig, meta: HashMap<String, String>) -> Fitted {
     let n = train.len();
     let (im, is) = zscore(&train.x, DIM);
-    let (om, os) = zscore(&train.y, OUT);
+    let (om, os) = match cfg.output_norm {
+        Some((m, s)) => (m.to_vec(), s.to_vec()),
+        None => zscore(&train.y, OUT),
+    };
     let mut xn = vec![0.0; n * DIM];
     for (i, r) in train.x.chunks_exact(DIM).enumerate() {
         for d in 0..DIM {
@@ -149,6 +157,9 @@ pub fn fit(train: &Dataset, cfg: &FitConfig, meta: HashMap<String, String>) -> F
         ),
     ] {
         metadata.insert(k.into(), v);
+    }
+    if cfg.output_norm.is_some() {
+        metadata.insert("output_norm_from".into(), "base data".into());
     }
     if let Some(end) = cfg.epsilon_end {
         metadata.insert("epsilon_end".into(), end.to_string());

@@ -147,6 +147,19 @@ pub struct Overrides {
     /// Train rows per fit drawn from the first 0.2 s of moves from rest (0 = none).
     #[arg(long)]
     pub starts: Option<usize>,
+    /// Where every fit's output normalisation (and so its ε-tube in Nm) comes from.
+    #[arg(long, value_enum)]
+    pub output_scale: Option<OutputScale>,
+}
+
+/// The output normalisation of a recipe's fits.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum OutputScale {
+    /// Each fit's own train set (the shipped recipe).
+    Train,
+    /// The base picks of the first fit, kept for every DAgger refit: the DAgger states' larger
+    /// torques no longer widen the tube (in Nm) that the static fit at rest may fill.
+    Base,
 }
 
 impl Overrides {
@@ -169,6 +182,7 @@ impl Overrides {
         rc.dagger_payload = self.dagger_payload.unwrap_or(rc.dagger_payload);
         rc.dagger_max_speed = self.dagger_max_speed.unwrap_or(rc.dagger_max_speed);
         rc.starts = self.starts.unwrap_or(rc.starts);
+        rc.output_scale = self.output_scale.unwrap_or(rc.output_scale);
     }
 }
 
@@ -209,6 +223,8 @@ pub struct RecipeConfig {
     /// Train rows per fit drawn from the first [`START_WINDOW_S`] of moves from rest (see
     /// [`start_pool_config`]); 0 = none.
     pub starts: usize,
+    /// Where the fits' output normalisation comes from.
+    pub output_scale: OutputScale,
 }
 
 /// The part of a move from rest that the start pool covers, s.
@@ -254,6 +270,7 @@ pub fn recipe(r: Recipe, seed: u64) -> RecipeConfig {
             dagger_payload: 0,
             dagger_max_speed: 10.0,
             starts: 0,
+            output_scale: OutputScale::Train,
         },
         // The shipped recipe (docs/learning.md, variant J): samples spread over 25× more moves
         // than the paper's, ε = 0.005 for end accuracy, wide kernels (γ = 0.02) on 20k picks,
@@ -284,6 +301,7 @@ pub fn recipe(r: Recipe, seed: u64) -> RecipeConfig {
             // `--starts 2000` (variant K) fits the first 0.2 s of moves better but lost more
             // arms frozen on fresh seeded moves (docs/learning.md), so it stays off.
             starts: 0,
+            output_scale: OutputScale::Train,
         },
     }
 }
@@ -450,9 +468,14 @@ pub fn run_recipe(rc: &RecipeConfig, progress: bool) -> Model {
         generation.fresh_start.to_string(),
     );
     let base = d.select(&idx);
+    let mut fit_cfg = rc.fit.clone();
+    if rc.output_scale == OutputScale::Base {
+        let (m, s) = fit::zscore(&base.y, reach_shared::rbf::OUT);
+        fit_cfg.output_norm = Some((m.try_into().unwrap(), s.try_into().unwrap()));
+    }
     let mut first = base.clone();
     first.extend(&start_rows(rc.fit.seed + 900));
-    let mut f = fit_and_report(&first, &hold, &rc.fit, meta.clone());
+    let mut f = fit_and_report(&first, &hold, &fit_cfg, meta.clone());
     // DAgger: aggregate every round's visited states (labelled by the teacher); each refit draws
     // a third of the train set from the base data (start rows included) and two thirds from the
     // aggregate.
@@ -493,7 +516,7 @@ pub fn run_recipe(rc: &RecipeConfig, progress: bool) -> Model {
             new.len()
         );
         train.extend(&new);
-        f = fit_and_report(&train, &hold, &rc.fit, meta.clone());
+        f = fit_and_report(&train, &hold, &fit_cfg, meta.clone());
     }
     f.model
 }
@@ -620,5 +643,50 @@ mod tests {
         // Measured: 0.985 and 0.32.
         assert!(p > 0.9, "start pool: {p:.3} of rows farther than 0.1 m");
         assert!(w < 0.5, "whole moves: {w:.3} of rows farther than 0.1 m");
+    }
+
+    /// A given output normalisation is the model's, verbatim, and sets the ε-tube in Nm: the
+    /// same fit with a 4× smaller scale keeps its (normalised) ε, so its tube in Nm is 4×
+    /// narrower and it fits the same rows at least as tightly, with at least as many centers.
+    #[test]
+    fn fixed_output_normalisation_is_used_and_narrows_the_tube() {
+        let d = data::generate(&GenConfig {
+            samples: 1000,
+            seed: 4,
+            stride: 5,
+            ..GenConfig::default()
+        });
+        let cfg = FitConfig {
+            train_size: d.len(),
+            gamma: 0.05,
+            epsilon: 0.05,
+            ..FitConfig::default()
+        };
+        let own = fit::fit(&d, &cfg, HashMap::new());
+        let (m, s) = (own.model.params.output_mean, own.model.params.output_scale);
+        let narrow = FitConfig {
+            output_norm: Some((m, s.map(|v| v / 4.0))),
+            ..cfg.clone()
+        };
+        let fixed = fit::fit(&d, &narrow, HashMap::new());
+        assert_eq!(fixed.model.params.output_mean, m);
+        assert_eq!(fixed.model.params.output_scale, s.map(|v| v / 4.0));
+        assert_eq!(
+            fixed
+                .model
+                .metadata
+                .get("output_norm_from")
+                .map(String::as_str),
+            Some("base data")
+        );
+        assert!(!own.model.metadata.contains_key("output_norm_from"));
+        let (a, b) = (
+            fit::rmse(&mut own.model.network(), &d),
+            fit::rmse(&mut fixed.model.network(), &d),
+        );
+        for o in 0..3 {
+            assert!(b[o] < a[o], "joint {o}: train RMSE {} vs {} Nm", b[o], a[o]);
+        }
+        assert!(fixed.model.params.centers.len() >= own.model.params.centers.len());
     }
 }
