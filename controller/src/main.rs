@@ -51,9 +51,6 @@ enum Cmd {
     Validate(train::ValidateArgs),
     /// A model's torque error on labelled data by kind of state (move start, moving, at rest).
     Eval(train::eval::EvalArgs),
-    /// Refits a model's output weights by least squares on states at and near rest on a
-    /// target, keeping the rest of the function (docs/learning.md).
-    Polish(train::PolishArgs),
     /// Draws stick diagrams, tip error and torques of a trajectory log (PNG or SVG).
     Plot(plot::PlotArgs),
     /// Teacher (true/nominal payload), frozen and adaptive network, Slotine-Li side by side on
@@ -138,7 +135,6 @@ fn main() -> ExitCode {
         Cmd::Train(a) => train::train_main(a),
         Cmd::Validate(a) => train::validate_main(a),
         Cmd::Eval(a) => train::eval::main(a),
-        Cmd::Polish(a) => train::polish_main(a),
         Cmd::Plot(a) => plot::main(a),
         Cmd::Compare(a) => compare::main(a),
     }

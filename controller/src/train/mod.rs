@@ -3,7 +3,6 @@
 pub mod data;
 pub mod eval;
 pub mod fit;
-pub mod polish;
 pub mod validate;
 
 use std::collections::HashMap;
@@ -15,7 +14,6 @@ use reach_shared::model::Model;
 
 use data::{Dataset, GenConfig};
 use fit::FitConfig;
-use polish::PolishConfig;
 
 /// `generate`: teacher data on the nominal arm.
 #[derive(Debug, clap::Args)]
@@ -70,67 +68,6 @@ pub struct FitArgs {
     /// Samples held out (not trained on) for the RMSE figure.
     #[arg(long, default_value_t = 20_000)]
     pub holdout: usize,
-}
-
-/// `polish`: least-squares refit of a model's output weights near rest (train::polish).
-#[derive(Debug, clap::Args)]
-pub struct PolishArgs {
-    /// Model to polish.
-    #[arg(long)]
-    pub model: PathBuf,
-    /// Output model.
-    #[arg(long)]
-    pub out: PathBuf,
-    /// Teacher-labelled rows at and near rest on a target.
-    #[arg(long, default_value_t = PolishConfig::default().rest)]
-    pub rest: usize,
-    /// Rows of whole moves where the function is kept.
-    #[arg(long, default_value_t = PolishConfig::default().anchors)]
-    pub anchors: usize,
-    /// Weight of an anchor row against a rest row.
-    #[arg(long, default_value_t = PolishConfig::default().anchor_weight)]
-    pub anchor_weight: f64,
-    /// Ridge, relative to the mean diagonal of the normal equations.
-    #[arg(long, default_value_t = PolishConfig::default().lambda)]
-    pub lambda: f64,
-    /// Conjugate-gradient iterations.
-    #[arg(long, default_value_t = PolishConfig::default().iterations)]
-    pub iterations: usize,
-    /// Largest tip error of a rest row, m.
-    #[arg(long, default_value_t = PolishConfig::default().radius)]
-    pub radius: f64,
-    /// Largest tip speed of a rest row, m/s.
-    #[arg(long, default_value_t = PolishConfig::default().speed)]
-    pub speed: f64,
-    /// Seed of the rows.
-    #[arg(long, default_value_t = 1)]
-    pub seed: u64,
-}
-
-impl PolishArgs {
-    /// The settings, or a message naming the bad option.
-    fn config(&self) -> Result<PolishConfig, String> {
-        let pos = |v: f64, name: &str| {
-            if v.is_finite() && v >= 0.0 {
-                Ok(v)
-            } else {
-                Err(format!("{name} must be a finite number >= 0"))
-            }
-        };
-        if self.rest == 0 {
-            return Err("--rest must be at least 1".into());
-        }
-        Ok(PolishConfig {
-            rest: self.rest,
-            anchors: self.anchors,
-            anchor_weight: pos(self.anchor_weight, "--anchor-weight")?,
-            lambda: pos(self.lambda, "--lambda")?,
-            iterations: self.iterations,
-            radius: pos(self.radius, "--radius")?,
-            speed: pos(self.speed, "--speed")?,
-            seed: self.seed,
-        })
-    }
 }
 
 /// Shipped training recipes.
@@ -655,42 +592,6 @@ pub fn train_main(a: TrainArgs) -> ExitCode {
         let (rows, s) = validate::compare(&model.network(), &moves);
         print_validation(&rows, &s);
     }
-    ExitCode::SUCCESS
-}
-
-fn print_polish(r: &polish::PolishReport) {
-    eprintln!(
-        "polish: {} rest + {} anchor rows in {:.1} s; rest-row RMSE {:.4?} -> {:.4?} Nm; \
-         anchor change {:.4?} Nm RMS; CG residual {:?}; weights changed {:.3?} (RMS, relative)",
-        r.rest_rows,
-        r.anchor_rows,
-        r.seconds,
-        r.rest_before,
-        r.rest_after,
-        r.anchor_change,
-        r.residual.map(|v| format!("{v:.1e}")),
-        r.weight_change
-    );
-}
-
-pub fn polish_main(a: PolishArgs) -> ExitCode {
-    let cfg = match a.config() {
-        Ok(c) => c,
-        Err(e) => return fail(e),
-    };
-    let m = match Model::load(&a.model) {
-        Ok(m) => m,
-        Err(e) => return fail(e),
-    };
-    let (out, report) = polish::polish(&m, &cfg);
-    print_polish(&report);
-    if !out.params.weights.iter().all(|w| w.is_finite()) {
-        return fail("the polish produced non-finite weights; nothing written");
-    }
-    if let Err(e) = out.save(&a.out) {
-        return fail(e);
-    }
-    eprintln!("model written to {}", a.out.display());
     ExitCode::SUCCESS
 }
 
