@@ -31,7 +31,9 @@ fn bins() -> (PathBuf, PathBuf) {
     BUILD.call_once(|| {
         let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
         let mut cmd = Command::new(cargo);
-        cmd.args(["build", "-q", "-p", "reach-plant", "-p", "reach-controller"]);
+        // The same command as faults_common.rs: the features of `cargo test --workspace`, so its
+        // dependencies are reused rather than rebuilt.
+        cmd.args(["build", "-q", "--workspace", "--bins", "--tests"]);
         if dir.file_name().is_some_and(|n| n == "release") {
             cmd.arg("--release");
         }

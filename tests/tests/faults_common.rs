@@ -37,16 +37,10 @@ pub fn bins() -> (PathBuf, PathBuf, PathBuf) {
     BUILD.call_once(|| {
         let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
         let mut cmd = Command::new(cargo);
-        cmd.args([
-            "build",
-            "-q",
-            "-p",
-            "reach-plant",
-            "-p",
-            "reach-controller",
-            "-p",
-            "reach-bench",
-        ]);
+        // The workspace's binaries with the packages, targets and so the features of `cargo test
+        // --workspace`, so every dependency that command built is reused: a `-p` subset resolves
+        // other features and rebuilt dozens of crates (minutes on the 2-core CI machine).
+        cmd.args(["build", "-q", "--workspace", "--bins", "--tests"]);
         if dir.file_name().is_some_and(|n| n == "release") {
             cmd.arg("--release");
         }

@@ -34,6 +34,10 @@ fn train_is_bit_for_bit_repeatable_across_thread_counts() {
                 "6",
                 "--dagger-long",
                 "2",
+                // The recipe's 200 loaded, adapting moves per round were most of this test's
+                // time; two keep that path in the check.
+                "--dagger-payload",
+                "2",
                 "--seed",
                 "3",
             ])
