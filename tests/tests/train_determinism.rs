@@ -1,7 +1,7 @@
 //! `reach-controller train` gives the same model file, byte for byte, for a seed, whatever the
 //! thread count (a small recipe; the shipped model is rebuilt by the same code path), also with
 //! the start pool of `--starts`, the per-row tubes of `--epsilon-end` and the fixed output
-//! normalisation of `--output-scale base`.
+//! normalisation of `--output-scale base` and the per-joint tubes of `--epsilon-nm`.
 
 #[path = "faults_common.rs"]
 mod common;
@@ -64,6 +64,7 @@ fn train_is_bit_for_bit_repeatable_across_thread_counts() {
         ("--starts", "100"),
         ("--epsilon-end", "0.002"),
         ("--output-scale", "base"),
+        ("--epsilon-nm", "0.3,0.3,0.05"),
     ] {
         let one = run("1", "one.safetensors", &[flag, value]);
         let two = run("2", "two.safetensors", &[flag, value]);

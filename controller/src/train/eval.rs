@@ -149,8 +149,18 @@ pub fn by_class(model: &Model, data: &Dataset) -> Vec<ClassError> {
         .collect()
 }
 
-/// The ε-tube of the fit in Nm per joint (ε × output scale), when the model records its ε.
+/// The ε-tube of the fit in Nm per joint (ε × output scale), when the model records its ε
+/// (one per joint when it was fitted with `--epsilon-nm`).
 pub fn tube_nm(model: &Model) -> Option<[f64; OUT]> {
+    if let Some(v) = model.metadata.get("epsilon_nm") {
+        let e: Vec<f64> = v
+            .trim_matches(|c| c == '[' || c == ']')
+            .split(',')
+            .map(|x| x.trim().parse())
+            .collect::<Result<_, _>>()
+            .ok()?;
+        return e.try_into().ok();
+    }
     let eps: f64 = model.metadata.get("epsilon")?.parse().ok()?;
     Some(model.params.output_scale.map(|s| eps * s))
 }

@@ -29,6 +29,10 @@ pub struct FitConfig {
     /// The ε-tube is in these units, so a recipe whose later train sets are dominated by larger
     /// torques (DAgger states) can keep the tube, in Nm, of its base data.
     pub output_norm: Option<([f64; OUT], [f64; OUT])>,
+    /// The ε-tube per joint in Nm instead of `epsilon` (converted with each fit's output
+    /// scale): the end error a joint's static torque error causes differs by joint (the
+    /// elbow's is the largest, docs/learning.md). Not combined with `epsilon_end`.
+    pub epsilon_nm: Option<[f64; OUT]>,
 }
 
 /// The rows that `FitConfig::epsilon_end` applies to: tip error below this, m.
@@ -46,6 +50,7 @@ impl Default for FitConfig {
             cache_mb: 2048,
             epsilon_end: None,
             output_norm: None,
+            epsilon_nm: None,
         }
     }
 }
@@ -123,9 +128,14 @@ pub fn fit(train: &Dataset, cfg: &FitConfig, meta: HashMap<String, String>) -> F
     };
     let t = std::time::Instant::now();
     let ys = [&yn[0][..], &yn[1][..], &yn[2][..]];
-    let f = match cfg.epsilon_end {
-        None => reach_svr::fit_three(&xn, DIM, ys, &p),
-        Some(end) => {
+    let eps_out: Option<[f64; OUT]> = cfg
+        .epsilon_nm
+        .map(|e| core::array::from_fn(|o| e[o] / os[o]));
+    let f = match (cfg.epsilon_end, eps_out) {
+        (None, None) => reach_svr::fit_three(&xn, DIM, ys, &p),
+        (None, Some(e)) => reach_svr::fit_three_with_output_eps(&xn, DIM, ys, &p, e),
+        (Some(_), Some(_)) => panic!("epsilon_nm and epsilon_end cannot be combined"),
+        (Some(end), None) => {
             let eps: Vec<f64> = train
                 .x
                 .chunks_exact(DIM)
@@ -160,6 +170,10 @@ pub fn fit(train: &Dataset, cfg: &FitConfig, meta: HashMap<String, String>) -> F
     }
     if cfg.output_norm.is_some() {
         metadata.insert("output_norm_from".into(), "base data".into());
+    }
+    if let (Some(nm), Some(e)) = (cfg.epsilon_nm, eps_out) {
+        metadata.insert("epsilon_nm".into(), format!("{nm:?}"));
+        metadata.insert("epsilon_per_output".into(), format!("{e:?}"));
     }
     if let Some(end) = cfg.epsilon_end {
         metadata.insert("epsilon_end".into(), end.to_string());

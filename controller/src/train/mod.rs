@@ -56,6 +56,9 @@ pub struct FitArgs {
     /// ε for the rows near the end of a move (tip error below 1 cm); default: --epsilon.
     #[arg(long)]
     pub epsilon_end: Option<f64>,
+    /// The ε-tube per joint in Nm instead of --epsilon (three values: --epsilon-nm 0.03,0.06,0.01).
+    #[arg(long, value_delimiter = ',')]
+    pub epsilon_nm: Option<Vec<f64>>,
     /// Box constraint C of the SVR.
     #[arg(long, default_value_t = 100.0)]
     pub c: f64,
@@ -128,6 +131,9 @@ pub struct Overrides {
     /// ε for train rows near the end of a move (tip error below 1 cm).
     #[arg(long)]
     pub epsilon_end: Option<f64>,
+    /// The ε-tube per joint in Nm instead of --epsilon (three values: --epsilon-nm 0.03,0.06,0.01).
+    #[arg(long, value_delimiter = ',')]
+    pub epsilon_nm: Option<Vec<f64>>,
     /// DAgger rounds, moves per round, and recording stride.
     #[arg(long)]
     pub dagger_rounds: Option<usize>,
@@ -175,6 +181,9 @@ impl Overrides {
         f.epsilon = self.epsilon.unwrap_or(f.epsilon);
         f.c = self.c.unwrap_or(f.c);
         f.epsilon_end = self.epsilon_end.or(f.epsilon_end);
+        if let Some(e) = &self.epsilon_nm {
+            f.epsilon_nm = e.as_slice().try_into().ok();
+        }
         rc.dagger_rounds = self.dagger_rounds.unwrap_or(rc.dagger_rounds);
         rc.dagger_moves = self.dagger_moves.unwrap_or(rc.dagger_moves);
         rc.dagger_stride = self.dagger_stride.unwrap_or(rc.dagger_stride);
@@ -321,6 +330,21 @@ fn check_epsilon_end(e: Option<f64>) -> Result<(), ExitCode> {
     }
 }
 
+/// `--epsilon-nm` of `fit` and `train`: absent, or three finite numbers > 0, and not with
+/// `--epsilon-end`.
+fn check_epsilon_nm(e: Option<&[f64]>, end: Option<f64>) -> Result<(), ExitCode> {
+    match e {
+        None => Ok(()),
+        Some(_) if end.is_some() => Err(fail("--epsilon-nm and --epsilon-end cannot be combined")),
+        Some(v) if v.len() == OUT_JOINTS && v.iter().all(|x| x.is_finite() && *x > 0.0) => Ok(()),
+        Some(_) => Err(fail(
+            "--epsilon-nm must be three finite numbers > 0 (Nm per joint)",
+        )),
+    }
+}
+
+const OUT_JOINTS: usize = reach_shared::rbf::OUT;
+
 pub fn generate_main(a: GenerateArgs) -> ExitCode {
     if a.stride == 0 || a.samples == 0 {
         return fail("--samples and --stride must be at least 1");
@@ -395,6 +419,9 @@ pub fn fit_main(a: FitArgs) -> ExitCode {
     if let Err(e) = check_epsilon_end(a.epsilon_end) {
         return e;
     }
+    if let Err(e) = check_epsilon_nm(a.epsilon_nm.as_deref(), a.epsilon_end) {
+        return e;
+    }
     let cfg = FitConfig {
         train_size: a.train_size,
         gamma: a.gamma,
@@ -402,6 +429,7 @@ pub fn fit_main(a: FitArgs) -> ExitCode {
         c: a.c,
         seed: a.seed,
         epsilon_end: a.epsilon_end,
+        epsilon_nm: a.epsilon_nm.as_deref().and_then(|v| v.try_into().ok()),
         ..FitConfig::default()
     };
     let idx = fit::pick(d.len(), a.train_size, a.seed);
@@ -569,6 +597,12 @@ fn print_validation(rows: &[validate::Compared], s: &validate::Summary) {
 
 pub fn train_main(a: TrainArgs) -> ExitCode {
     let mut rc = recipe(a.recipe, a.seed);
+    if let Err(e) = check_epsilon_nm(
+        a.over.epsilon_nm.as_deref(),
+        a.over.epsilon_end.or(rc.fit.epsilon_end),
+    ) {
+        return e;
+    }
     a.over.apply(&mut rc);
     if let Err(e) = check_epsilon_end(rc.fit.epsilon_end) {
         return e;

@@ -196,7 +196,29 @@ pub fn fit_one(x: &[f64], d: usize, y: &[f64], p: &SvrParams) -> SvrSolution {
 /// # Panics
 /// On inconsistent shapes, non-finite inputs or invalid parameters.
 pub fn fit_three(x: &[f64], d: usize, y: [&[f64]; 3], p: &SvrParams) -> RbfFit {
-    fit_three_impl(x, d, y, p, None)
+    fit_three_impl(x, d, y, p, None, [p.epsilon; 3])
+}
+
+/// [`fit_three`] with its own tube half-width per output (`p.epsilon` is not used): the
+/// three solvers are independent but for the shared kernel cache, so this is exactly three
+/// [`fit_one`]s with `epsilon` set per output, merged. With `eps == [p.epsilon; 3]` the solution
+/// is bit-identical to [`fit_three`]'s. Used to fit the outputs whose error costs more (the
+/// elbow's torque at rest, docs/learning.md) more tightly.
+///
+/// # Panics
+/// As [`fit_three`], and if an `eps` is negative or not finite.
+pub fn fit_three_with_output_eps(
+    x: &[f64],
+    d: usize,
+    y: [&[f64]; 3],
+    p: &SvrParams,
+    eps: [f64; 3],
+) -> RbfFit {
+    assert!(
+        eps.iter().all(|e| e.is_finite() && *e >= 0.0),
+        "the per-output epsilons must be finite and non-negative"
+    );
+    fit_three_impl(x, d, y, p, None, eps)
 }
 
 /// [`fit_three`] with a tube half-width per row: row `i` costs nothing while its prediction
@@ -218,7 +240,7 @@ pub fn fit_three_with_eps(
         eps_rows.iter().all(|e| e.is_finite() && *e >= 0.0),
         "eps_rows must be finite and non-negative"
     );
-    fit_three_impl(x, d, y, p, Some(eps_rows))
+    fit_three_impl(x, d, y, p, Some(eps_rows), [p.epsilon; 3])
 }
 
 fn fit_three_impl(
@@ -227,6 +249,7 @@ fn fit_three_impl(
     y: [&[f64]; 3],
     p: &SvrParams,
     eps_rows: Option<&[f64]>,
+    eps_out: [f64; 3],
 ) -> RbfFit {
     let n = check(x, d, p);
     if let Some(e) = eps_rows {
@@ -237,7 +260,11 @@ fn fit_three_impl(
         assert!(yo.iter().all(|v| v.is_finite()), "y must be finite");
     }
     let cache = cache::RowCache::new(kernel::KernelData::new(x, d, p.gamma), p.cache_mb);
-    let s = settings(p);
+    let settings_out = eps_out.map(|e| {
+        let mut s = settings(p);
+        s.epsilon = e;
+        s
+    });
     let running = AtomicUsize::new(3);
     let par = smo::Par {
         running: &running,
@@ -246,8 +273,9 @@ fn fit_three_impl(
     let outs: Vec<smo::Outcome> = std::thread::scope(|scope| {
         let handles: Vec<_> = y
             .iter()
-            .map(|yo| {
-                let (cache, s, par, running) = (&cache, &s, &par, &running);
+            .zip(&settings_out)
+            .map(|(yo, s)| {
+                let (cache, par, running) = (&cache, &par, &running);
                 scope.spawn(move || {
                     let o = smo::solve(cache, yo, eps_rows, s, par);
                     running.fetch_sub(1, Ordering::Relaxed);

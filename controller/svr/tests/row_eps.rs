@@ -1,9 +1,53 @@
 //! Per-row tubes (`fit_three_with_eps`): the same solution as `fit_three` when every row has
 //! the same ε, the KKT conditions of the per-row dual at the solution, and a tighter fit
-//! where the tube is narrower.
+//! where the tube is narrower. Per-output tubes (`fit_three_with_output_eps`): each output is
+//! the plain fit at its own ε.
 
 use reach_svr::synth::arm_like;
-use reach_svr::{SvrParams, fit_three, fit_three_with_eps, predict};
+use reach_svr::{
+    SvrParams, fit_one, fit_three, fit_three_with_eps, fit_three_with_output_eps, predict,
+};
+
+#[test]
+fn output_tubes_are_plain_fits_at_their_own_epsilon() {
+    let ds = arm_like(900, 10, 8, 0.01);
+    let p = SvrParams::default();
+    let a = fit_three(&ds.x, ds.d, ds.ys(), &p);
+    let same = fit_three_with_output_eps(&ds.x, ds.d, ds.ys(), &p, [p.epsilon; 3]);
+    assert_eq!(a.support, same.support);
+    assert_eq!(a.weights, same.weights);
+    assert_eq!(a.per_output, same.per_output);
+    // Output 2 with a tube ten times narrower: outputs 0 and 1 are unchanged, output 2 is
+    // `fit_one` at that ε, with more support vectors and a tighter fit of its rows.
+    let narrow = SvrParams {
+        epsilon: p.epsilon / 10.0,
+        ..p.clone()
+    };
+    let b = fit_three_with_output_eps(
+        &ds.x,
+        ds.d,
+        ds.ys(),
+        &p,
+        [p.epsilon, p.epsilon, narrow.epsilon],
+    );
+    assert_eq!(b.per_output[0], a.per_output[0]);
+    assert_eq!(b.per_output[1], a.per_output[1]);
+    let one = fit_one(&ds.x, ds.d, &ds.y[2], &narrow);
+    assert_eq!(b.per_output[2].coef, one.coef);
+    assert_eq!(b.per_output[2].bias, one.bias);
+    let nsv = |c: &[f64]| c.iter().filter(|v| **v != 0.0).count();
+    assert!(nsv(&b.per_output[2].coef) > nsv(&a.per_output[2].coef));
+    let sse = |f: &reach_svr::RbfFit| {
+        let centers = f.centers(&ds.x, ds.d);
+        (0..900)
+            .map(|i| {
+                let x = &ds.x[i * ds.d..(i + 1) * ds.d];
+                (predict(x, &centers, ds.d, &f.weights, f.bias, p.gamma)[2] - ds.y[2][i]).powi(2)
+            })
+            .sum::<f64>()
+    };
+    assert!(sse(&b) < sse(&a), "{} vs {}", sse(&b), sse(&a));
+}
 
 #[test]
 fn uniform_row_tubes_are_the_plain_fit() {
