@@ -7,44 +7,20 @@
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
-use std::sync::{Mutex, Once};
+use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
+#[path = "faults_common.rs"]
+mod common;
+
 static SERIAL: Mutex<()> = Mutex::new(());
-static BUILD: Once = Once::new();
 
 const WATCHDOG: Duration = Duration::from_secs(60);
 
-/// target/<profile>/ of this test executable (target/<profile>/deps/e2e_iceoryx-*).
-fn bin_dir() -> PathBuf {
-    let exe = std::env::current_exe().expect("test executable path");
-    exe.parent()
-        .and_then(Path::parent)
-        .expect("target/<profile>/deps/<test>")
-        .to_path_buf()
-}
-
-/// The daemon binaries, built once if missing or older than the sources are not tracked: the
-/// test runs `cargo build -p reach-plant -p reach-controller` (same profile) once per process.
+/// The daemon binaries of this profile, built once per process by the helper the fault tests
+/// share (`cargo build --workspace --bins --tests`: the features of `cargo test --workspace`).
 fn bins() -> (PathBuf, PathBuf) {
-    let dir = bin_dir();
-    BUILD.call_once(|| {
-        let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
-        let mut cmd = Command::new(cargo);
-        // The same command as faults_common.rs: the features of `cargo test --workspace`, so its
-        // dependencies are reused rather than rebuilt.
-        cmd.args(["build", "-q", "--workspace", "--bins", "--tests"]);
-        if dir.file_name().is_some_and(|n| n == "release") {
-            cmd.arg("--release");
-        }
-        cmd.current_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/.."));
-        let st = cmd.status().expect("running cargo build");
-        assert!(st.success(), "cargo build of the daemons failed");
-    });
-    let plant = dir.join("reach-plant");
-    let ctrl = dir.join("reach-controller");
-    assert!(plant.exists(), "{} missing", plant.display());
-    assert!(ctrl.exists(), "{} missing", ctrl.display());
+    let (plant, ctrl, _) = common::bins();
     (plant, ctrl)
 }
 

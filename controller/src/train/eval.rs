@@ -154,9 +154,8 @@ pub fn by_class(model: &Model, data: &Dataset) -> Vec<ClassError> {
 pub fn tube_nm(model: &Model) -> Option<[f64; OUT]> {
     if let Some(v) = model.metadata.get("epsilon_nm") {
         let e: Vec<f64> = v
-            .trim_matches(|c| c == '[' || c == ']')
             .split(',')
-            .map(|x| x.trim().parse())
+            .map(str::parse)
             .collect::<Result<_, _>>()
             .ok()?;
         return e.try_into().ok();

@@ -171,9 +171,10 @@ pub fn fit(train: &Dataset, cfg: &FitConfig, meta: HashMap<String, String>) -> F
     if cfg.output_norm.is_some() {
         metadata.insert("output_norm_from".into(), "base data".into());
     }
-    if let (Some(nm), Some(e)) = (cfg.epsilon_nm, eps_out) {
-        metadata.insert("epsilon_nm".into(), format!("{nm:?}"));
-        metadata.insert("epsilon_per_output".into(), format!("{e:?}"));
+    if let Some(nm) = cfg.epsilon_nm {
+        // As the option is written: "A,B,C" (Nm per joint).
+        let v: Vec<String> = nm.iter().map(f64::to_string).collect();
+        metadata.insert("epsilon_nm".into(), v.join(","));
     }
     if let Some(end) = cfg.epsilon_end {
         metadata.insert("epsilon_end".into(), end.to_string());

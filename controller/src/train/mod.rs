@@ -331,19 +331,22 @@ fn check_epsilon_end(e: Option<f64>) -> Result<(), ExitCode> {
 }
 
 /// `--epsilon-nm` of `fit` and `train`: absent, or three finite numbers > 0, and not with
-/// `--epsilon-end`.
-fn check_epsilon_nm(e: Option<&[f64]>, end: Option<f64>) -> Result<(), ExitCode> {
-    match e {
-        None => Ok(()),
-        Some(_) if end.is_some() => Err(fail("--epsilon-nm and --epsilon-end cannot be combined")),
-        Some(v) if v.len() == OUT_JOINTS && v.iter().all(|x| x.is_finite() && *x > 0.0) => Ok(()),
-        Some(_) => Err(fail(
+/// `--epsilon-end`; returns the tubes.
+fn check_epsilon_nm(
+    e: Option<&[f64]>,
+    end: Option<f64>,
+) -> Result<Option<[f64; reach_shared::rbf::OUT]>, ExitCode> {
+    let Some(v) = e else { return Ok(None) };
+    if end.is_some() {
+        return Err(fail("--epsilon-nm and --epsilon-end cannot be combined"));
+    }
+    match v.try_into() {
+        Ok(t) if v.iter().all(|x| x.is_finite() && *x > 0.0) => Ok(Some(t)),
+        _ => Err(fail(
             "--epsilon-nm must be three finite numbers > 0 (Nm per joint)",
         )),
     }
 }
-
-const OUT_JOINTS: usize = reach_shared::rbf::OUT;
 
 pub fn generate_main(a: GenerateArgs) -> ExitCode {
     if a.stride == 0 || a.samples == 0 {
@@ -419,9 +422,10 @@ pub fn fit_main(a: FitArgs) -> ExitCode {
     if let Err(e) = check_epsilon_end(a.epsilon_end) {
         return e;
     }
-    if let Err(e) = check_epsilon_nm(a.epsilon_nm.as_deref(), a.epsilon_end) {
-        return e;
-    }
+    let epsilon_nm = match check_epsilon_nm(a.epsilon_nm.as_deref(), a.epsilon_end) {
+        Ok(t) => t,
+        Err(e) => return e,
+    };
     let cfg = FitConfig {
         train_size: a.train_size,
         gamma: a.gamma,
@@ -429,7 +433,7 @@ pub fn fit_main(a: FitArgs) -> ExitCode {
         c: a.c,
         seed: a.seed,
         epsilon_end: a.epsilon_end,
-        epsilon_nm: a.epsilon_nm.as_deref().and_then(|v| v.try_into().ok()),
+        epsilon_nm,
         ..FitConfig::default()
     };
     let idx = fit::pick(d.len(), a.train_size, a.seed);
@@ -597,14 +601,11 @@ fn print_validation(rows: &[validate::Compared], s: &validate::Summary) {
 
 pub fn train_main(a: TrainArgs) -> ExitCode {
     let mut rc = recipe(a.recipe, a.seed);
-    if let Err(e) = check_epsilon_nm(
-        a.over.epsilon_nm.as_deref(),
-        a.over.epsilon_end.or(rc.fit.epsilon_end),
-    ) {
-        return e;
-    }
     a.over.apply(&mut rc);
     if let Err(e) = check_epsilon_end(rc.fit.epsilon_end) {
+        return e;
+    }
+    if let Err(e) = check_epsilon_nm(a.over.epsilon_nm.as_deref(), rc.fit.epsilon_end) {
         return e;
     }
     eprintln!("recipe: {rc:?}");
