@@ -181,9 +181,7 @@ impl Overrides {
         f.epsilon = self.epsilon.unwrap_or(f.epsilon);
         f.c = self.c.unwrap_or(f.c);
         f.epsilon_end = self.epsilon_end.or(f.epsilon_end);
-        if let Some(e) = &self.epsilon_nm {
-            f.epsilon_nm = e.as_slice().try_into().ok();
-        }
+        // epsilon_nm is set by train_main from check_epsilon_nm's checked tubes.
         rc.dagger_rounds = self.dagger_rounds.unwrap_or(rc.dagger_rounds);
         rc.dagger_moves = self.dagger_moves.unwrap_or(rc.dagger_moves);
         rc.dagger_stride = self.dagger_stride.unwrap_or(rc.dagger_stride);
@@ -605,8 +603,9 @@ pub fn train_main(a: TrainArgs) -> ExitCode {
     if let Err(e) = check_epsilon_end(rc.fit.epsilon_end) {
         return e;
     }
-    if let Err(e) = check_epsilon_nm(a.over.epsilon_nm.as_deref(), rc.fit.epsilon_end) {
-        return e;
+    match check_epsilon_nm(a.over.epsilon_nm.as_deref(), rc.fit.epsilon_end) {
+        Ok(t) => rc.fit.epsilon_nm = t.or(rc.fit.epsilon_nm),
+        Err(e) => return e,
     }
     eprintln!("recipe: {rc:?}");
     let model = run_recipe(&rc, !a.quiet);
