@@ -119,11 +119,48 @@ fn ebp(c: &mut Criterion) {
     g.finish();
 }
 
+/// The shipped model's inference and the service's EBP step (weights and bias, the shipped
+/// rates), at its own size.
+fn shipped(c: &mut Criterion) {
+    let path =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/default.safetensors");
+    let model = match reach_shared::model::Model::load(&path) {
+        Ok(m) => m,
+        Err(e) => {
+            eprintln!("rbf_shipped skipped: {}: {e}", path.display());
+            return;
+        }
+    };
+    let mut net = model.network();
+    let n = net.len();
+    eprintln!("shipped model: N = {n}");
+    let xs = inputs();
+    let rates = AdaptConfig::default().rates;
+    let y = [0.3, -0.2, 0.1];
+    let mut g = c.benchmark_group("rbf_shipped");
+    let mut k = 0;
+    g.throughput(Throughput::Elements(net.forward_flops()));
+    g.bench_with_input(BenchmarkId::new("forward", n), &n, |b, _| {
+        b.iter(|| {
+            k = (k + 1) % xs.len();
+            black_box(net.forward_normalised(black_box(&xs[k])))
+        })
+    });
+    g.throughput(Throughput::Elements(net.ebp_weights_flops()));
+    g.bench_with_input(BenchmarkId::new("ebp_weights_only", n), &n, |b, _| {
+        b.iter(|| {
+            k = (k + 1) % xs.len();
+            black_box(net.ebp_step(black_box(&xs[k]), &y, &rates))
+        })
+    });
+    g.finish();
+}
+
 criterion_group! {
     name = benches;
     config = Criterion::default()
         .warm_up_time(std::time::Duration::from_millis(500))
         .measurement_time(std::time::Duration::from_secs(2));
-    targets = forward, ebp
+    targets = forward, ebp, shipped
 }
 criterion_main!(benches);
