@@ -69,6 +69,20 @@ pub struct Row {
     pub overshoot_worst_mm: f64,
     /// Moves the plant's protective stop had to catch.
     pub lost: usize,
+    /// Moves that end below [`GOAL_FINAL_MM`] with a rise within [`GOAL_RISE_REL`] of the
+    /// teacher's (issue 4's goal for the first loaded move).
+    pub within_goal: usize,
+}
+
+/// The goal a move is counted against: final error below 1 mm …
+pub const GOAL_FINAL_MM: f64 = 1.0;
+/// … and rise time within 10 % of the teacher's with the true payload.
+pub const GOAL_RISE_REL: f64 = 0.10;
+
+/// Whether a move meets the goal; a lost move (final = inf) or one that never rose to 90 %
+/// (rise NaN) does not.
+fn within_goal(final_mm: f64, rise_rel: f64) -> bool {
+    final_mm < GOAL_FINAL_MM && rise_rel.abs() <= GOAL_RISE_REL
 }
 
 fn run_one(sc: &Scenario, which: usize, net: &Model, cfg: AdaptConfig, noise: f64) -> MoveMetrics {
@@ -166,6 +180,11 @@ pub fn main(a: CompareArgs) -> ExitCode {
                 path_worst_mm: worst(paths.iter().copied()),
                 overshoot_worst_mm: worst(overs.iter().copied()),
                 lost: res.iter().filter(|m| m.lost).count(),
+                within_goal: finals
+                    .iter()
+                    .zip(&rise_rel)
+                    .filter(|(f, r)| within_goal(**f, **r))
+                    .count(),
             });
         }
     }
@@ -177,12 +196,12 @@ pub fn main(a: CompareArgs) -> ExitCode {
         return ExitCode::SUCCESS;
     }
     println!(
-        "| payload | controller | final median / worst (mm) | rise vs teacher, median / worst | path median / worst (mm) | overshoot worst (mm) | lost |"
+        "| payload | controller | final median / worst (mm) | rise vs teacher, median / worst | path median / worst (mm) | overshoot worst (mm) | lost | < 1 mm, rise within 10 % |"
     );
-    println!("|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|");
     for r in &rows {
         println!(
-            "| {} kg | {} | {:.3} / {:.3} | {:.1} % / {:.1} % | {:.2} / {:.2} | {:.3} | {} |",
+            "| {} kg | {} | {:.3} / {:.3} | {:.1} % / {:.1} % | {:.2} / {:.2} | {:.3} | {} | {} of {} |",
             r.payload_kg,
             r.controller,
             r.final_median_mm,
@@ -192,13 +211,32 @@ pub fn main(a: CompareArgs) -> ExitCode {
             r.path_median_mm,
             r.path_worst_mm,
             r.overshoot_worst_mm,
-            r.lost
+            r.lost,
+            r.within_goal,
+            r.moves
         );
     }
     println!(
         "{} seeded random moves from rest (seed {}), C in [450, 850], sensor noise {} m/s²; \
-         lost: moves where the plant's protective stop caught the arm (final error counted as inf)",
+         lost: moves where the plant's protective stop caught the arm (final error counted as inf); \
+         last column: moves below 1 mm with a rise within 10 % of the teacher's",
         a.moves, a.seed, a.sensor_noise
     );
     ExitCode::SUCCESS
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_goal_needs_both_the_end_and_the_rise() {
+        assert!(within_goal(0.08, 0.0));
+        assert!(within_goal(0.99, -0.10));
+        assert!(!within_goal(1.0, 0.0), "1 mm is not below 1 mm");
+        assert!(!within_goal(0.08, 0.101), "late");
+        assert!(!within_goal(0.08, -0.2), "early");
+        assert!(!within_goal(f64::INFINITY, 0.0), "lost");
+        assert!(!within_goal(0.08, f64::NAN), "never rose to 90 %");
+    }
 }
