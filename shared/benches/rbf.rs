@@ -39,6 +39,12 @@ fn inputs() -> Vec<[f64; DIM]> {
         .collect()
 }
 
+/// The next input of the cycle over `xs` (one shared cursor per benchmark group).
+fn next<'a>(xs: &'a [[f64; DIM]], k: &mut usize) -> &'a [f64; DIM] {
+    *k = (*k + 1) % xs.len();
+    &xs[*k]
+}
+
 fn header() {
     static ONCE: std::sync::Once = std::sync::Once::new();
     ONCE.call_once(|| {
@@ -66,16 +72,10 @@ fn forward(c: &mut Criterion) {
         g.throughput(Throughput::Elements(net.forward_flops()));
         let mut k = 0;
         g.bench_with_input(BenchmarkId::new("plain", n), &n, |b, _| {
-            b.iter(|| {
-                k = (k + 1) % xs.len();
-                black_box(net.forward_plain(black_box(&xs[k])))
-            })
+            b.iter(|| black_box(net.forward_plain(black_box(next(&xs, &mut k)))))
         });
         g.bench_with_input(BenchmarkId::new("fused", n), &n, |b, _| {
-            b.iter(|| {
-                k = (k + 1) % xs.len();
-                black_box(net.forward_normalised(black_box(&xs[k])))
-            })
+            b.iter(|| black_box(net.forward_normalised(black_box(next(&xs, &mut k)))))
         });
     }
     g.finish();
@@ -95,25 +95,16 @@ fn ebp(c: &mut Criterion) {
         g.throughput(Throughput::Elements(net.ebp_flops()));
         let mut k = 0;
         g.bench_with_input(BenchmarkId::new("plain", n), &n, |b, _| {
-            b.iter(|| {
-                k = (k + 1) % xs.len();
-                black_box(net.ebp_step_plain(black_box(&xs[k]), &y, &full))
-            })
+            b.iter(|| black_box(net.ebp_step_plain(black_box(next(&xs, &mut k)), &y, &full)))
         });
         let mut net = network(n);
         g.bench_with_input(BenchmarkId::new("fused", n), &n, |b, _| {
-            b.iter(|| {
-                k = (k + 1) % xs.len();
-                black_box(net.ebp_step(black_box(&xs[k]), &y, &full))
-            })
+            b.iter(|| black_box(net.ebp_step(black_box(next(&xs, &mut k)), &y, &full)))
         });
         let mut net = network(n);
         g.throughput(Throughput::Elements(net.ebp_weights_flops()));
         g.bench_with_input(BenchmarkId::new("fused_weights_only", n), &n, |b, _| {
-            b.iter(|| {
-                k = (k + 1) % xs.len();
-                black_box(net.ebp_step(black_box(&xs[k]), &y, &rates))
-            })
+            b.iter(|| black_box(net.ebp_step(black_box(next(&xs, &mut k)), &y, &rates)))
         });
     }
     g.finish();
@@ -141,17 +132,11 @@ fn shipped(c: &mut Criterion) {
     let mut k = 0;
     g.throughput(Throughput::Elements(net.forward_flops()));
     g.bench_with_input(BenchmarkId::new("forward", n), &n, |b, _| {
-        b.iter(|| {
-            k = (k + 1) % xs.len();
-            black_box(net.forward_normalised(black_box(&xs[k])))
-        })
+        b.iter(|| black_box(net.forward_normalised(black_box(next(&xs, &mut k)))))
     });
     g.throughput(Throughput::Elements(net.ebp_weights_flops()));
     g.bench_with_input(BenchmarkId::new("ebp_weights_only", n), &n, |b, _| {
-        b.iter(|| {
-            k = (k + 1) % xs.len();
-            black_box(net.ebp_step(black_box(&xs[k]), &y, &rates))
-        })
+        b.iter(|| black_box(net.ebp_step(black_box(next(&xs, &mut k)), &y, &rates)))
     });
     g.finish();
 }
