@@ -64,16 +64,18 @@ pub struct AdaptConfig {
 
 impl Default for AdaptConfig {
     fn default() -> Self {
-        // Chosen by measurement for the shipped model (docs/adaptation.md): weights and bias at
-        // 1.25e-4 adapt to 1–2 kg within the first move and survive randomized pick-and-place;
+        // Chosen by measurement for the shipped model R8 (docs/adaptation.md): weights and bias
+        // at 6e-5 adapt to 1–2 kg within the first move and survive randomized pick-and-place
+        // (1.25e-4, right for the earlier model J, loses more arms with R8 on fresh moves and
+        // one on the soak plan of seed 1);
         // the rate scales with how many centers one sample touches, so a model with narrower
         // kernels (larger γ) or fewer centers wants more (2e-3 suited the earlier γ = 0.05,
         // N = 4248 model). Centers and γ stay fixed: moving them at even 1e-6 lost 5× more
         // arms on 300 seeded moves (docs/adaptation.md), and fixed they cost a third of the step.
         AdaptConfig {
             rates: EbpRates {
-                weights: 1.25e-4,
-                bias: 1.25e-4,
+                weights: 6e-5,
+                bias: 6e-5,
                 centers: 0.0,
                 gamma: 0.0,
                 max_step: 0.05,

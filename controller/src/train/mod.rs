@@ -124,11 +124,13 @@ pub struct Overrides {
     pub train_size: Option<usize>,
     #[arg(long)]
     pub gamma: Option<f64>,
+    /// ε relative to each output's spread; replaces the recipe's tubes in Nm.
     #[arg(long)]
     pub epsilon: Option<f64>,
     #[arg(long)]
     pub c: Option<f64>,
-    /// ε for train rows near the end of a move (tip error below 1 cm).
+    /// ε for train rows near the end of a move (tip error below 1 cm); replaces the recipe's
+    /// tubes in Nm.
     #[arg(long)]
     pub epsilon_end: Option<f64>,
     /// The ε-tube per joint in Nm instead of --epsilon (three values: --epsilon-nm 0.03,0.06,0.01).
@@ -181,7 +183,12 @@ impl Overrides {
         f.epsilon = self.epsilon.unwrap_or(f.epsilon);
         f.c = self.c.unwrap_or(f.c);
         f.epsilon_end = self.epsilon_end.or(f.epsilon_end);
-        // epsilon_nm is set by train_main from check_epsilon_nm's checked tubes.
+        // A relative ε given on the command line replaces the recipe's tubes in Nm (the two
+        // cannot be combined); an explicit --epsilon-nm is set by train_main from
+        // check_epsilon_nm's checked tubes.
+        if self.epsilon.is_some() || self.epsilon_end.is_some() {
+            f.epsilon_nm = None;
+        }
         rc.dagger_rounds = self.dagger_rounds.unwrap_or(rc.dagger_rounds);
         rc.dagger_moves = self.dagger_moves.unwrap_or(rc.dagger_moves);
         rc.dagger_stride = self.dagger_stride.unwrap_or(rc.dagger_stride);
@@ -279,11 +286,13 @@ pub fn recipe(r: Recipe, seed: u64) -> RecipeConfig {
             starts: 0,
             output_scale: OutputScale::Train,
         },
-        // The shipped recipe (docs/learning.md, variant J): samples spread over 25× more moves
-        // than the paper's, ε = 0.005 for end accuracy, wide kernels (γ = 0.02) on 20k picks,
-        // and eight DAgger rounds with 200 extra long moves each (the ones the network lost) and
-        // 200 moves carrying 0–2 kg with the network adapting (variant J), episodes cut at the
-        // protective-stop speed (20 rad/s) rather than at 10 rad/s, where the lost moves went.
+        // The shipped recipe (docs/learning.md, variant R8): samples spread over 25× more moves
+        // than the paper's, wide kernels (γ = 0.02) on 20k picks, and eight DAgger rounds with
+        // 200 extra long moves each (the ones the network lost) and 200 moves carrying 0–2 kg
+        // with the network adapting (variant J), episodes cut at the protective-stop speed
+        // (20 rad/s) rather than at 10 rad/s, where the lost moves went. The ε-tubes are fixed
+        // in Nm per joint (R3/R8): about J's final tubes for joints 1 and 2, a 3× narrower one
+        // for the elbow, whose error dominated the frozen end error.
         Recipe::Default => RecipeConfig {
             generation: GenConfig {
                 samples: 1_000_000,
@@ -297,6 +306,7 @@ pub fn recipe(r: Recipe, seed: u64) -> RecipeConfig {
                 epsilon: 0.005,
                 c: 100.0,
                 seed,
+                epsilon_nm: Some([0.030, 0.063, 0.010]),
                 ..FitConfig::default()
             },
             dagger_rounds: 8,
@@ -651,6 +661,35 @@ pub fn validate_main(a: ValidateArgs) -> ExitCode {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The shipped recipe fits tubes in Nm; a relative --epsilon or --epsilon-end replaces
+    /// them (they cannot be combined), and other overrides keep them.
+    #[test]
+    fn relative_epsilon_overrides_replace_the_recipes_tubes_in_nm() {
+        let tubes = Some([0.030, 0.063, 0.010]);
+        let with = |o: Overrides| {
+            let mut rc = recipe(Recipe::Default, 1);
+            o.apply(&mut rc);
+            rc.fit
+        };
+        assert_eq!(with(Overrides::default()).epsilon_nm, tubes);
+        let f = with(Overrides {
+            c: Some(300.0),
+            ..Overrides::default()
+        });
+        assert_eq!((f.epsilon_nm, f.c), (tubes, 300.0));
+        let f = with(Overrides {
+            epsilon: Some(0.01),
+            ..Overrides::default()
+        });
+        assert_eq!((f.epsilon_nm, f.epsilon), (None, 0.01));
+        let f = with(Overrides {
+            epsilon_end: Some(0.001),
+            ..Overrides::default()
+        });
+        assert_eq!((f.epsilon_nm, f.epsilon_end), (None, Some(0.001)));
+        assert_eq!(recipe(Recipe::Paper, 1).fit.epsilon_nm, None);
+    }
 
     /// Share of rows still far (‖e‖ > 0.1 m) from the target.
     fn far_share(d: &Dataset) -> f64 {
