@@ -195,8 +195,10 @@ pub fn main(a: CompareArgs) -> ExitCode {
         );
         return ExitCode::SUCCESS;
     }
+    // The goal's numbers in the header and the footnote come from the constants it is counted by.
+    let (goal_mm, goal_pct) = (GOAL_FINAL_MM, GOAL_RISE_REL * 100.0);
     println!(
-        "| payload | controller | final median / worst (mm) | rise vs teacher, median / worst | path median / worst (mm) | overshoot worst (mm) | lost | < 1 mm, rise within 10 % |"
+        "| payload | controller | final median / worst (mm) | rise vs teacher, median / worst | path median / worst (mm) | overshoot worst (mm) | lost | < {goal_mm} mm, rise within {goal_pct} % |"
     );
     println!("|---|---|---|---|---|---|---|---|");
     for r in &rows {
@@ -219,7 +221,7 @@ pub fn main(a: CompareArgs) -> ExitCode {
     println!(
         "{} seeded random moves from rest (seed {}), C in [450, 850], sensor noise {} m/s²; \
          lost: moves where the plant's protective stop caught the arm (final error counted as inf); \
-         last column: moves below 1 mm with a rise within 10 % of the teacher's",
+         last column: moves below {goal_mm} mm with a rise within {goal_pct} % of the teacher's",
         a.moves, a.seed, a.sensor_noise
     );
     ExitCode::SUCCESS

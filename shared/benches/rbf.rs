@@ -39,6 +39,9 @@ fn inputs() -> Vec<[f64; DIM]> {
         .collect()
 }
 
+/// The desired output of every benchmarked EBP step (normalised units).
+const Y: [f64; OUT] = [0.3, -0.2, 0.1];
+
 /// The next input of the cycle over `xs` (one shared cursor per benchmark group).
 fn next<'a>(xs: &'a [[f64; DIM]], k: &mut usize) -> &'a [f64; DIM] {
     *k = (*k + 1) % xs.len();
@@ -88,23 +91,22 @@ fn ebp(c: &mut Criterion) {
     let rates = AdaptConfig::default().rates;
     let mut full = rates;
     (full.centers, full.gamma) = (1e-6, 1e-6);
-    let y = [0.3, -0.2, 0.1];
     let mut g = c.benchmark_group("rbf_ebp");
     for n in SIZES {
         let mut net = network(n);
         g.throughput(Throughput::Elements(net.ebp_flops()));
         let mut k = 0;
         g.bench_with_input(BenchmarkId::new("plain", n), &n, |b, _| {
-            b.iter(|| black_box(net.ebp_step_plain(black_box(next(&xs, &mut k)), &y, &full)))
+            b.iter(|| black_box(net.ebp_step_plain(black_box(next(&xs, &mut k)), &Y, &full)))
         });
         let mut net = network(n);
         g.bench_with_input(BenchmarkId::new("fused", n), &n, |b, _| {
-            b.iter(|| black_box(net.ebp_step(black_box(next(&xs, &mut k)), &y, &full)))
+            b.iter(|| black_box(net.ebp_step(black_box(next(&xs, &mut k)), &Y, &full)))
         });
         let mut net = network(n);
         g.throughput(Throughput::Elements(net.ebp_weights_flops()));
         g.bench_with_input(BenchmarkId::new("fused_weights_only", n), &n, |b, _| {
-            b.iter(|| black_box(net.ebp_step(black_box(next(&xs, &mut k)), &y, &rates)))
+            b.iter(|| black_box(net.ebp_step(black_box(next(&xs, &mut k)), &Y, &rates)))
         });
     }
     g.finish();
@@ -127,7 +129,6 @@ fn shipped(c: &mut Criterion) {
     eprintln!("shipped model: N = {n}");
     let xs = inputs();
     let rates = AdaptConfig::default().rates;
-    let y = [0.3, -0.2, 0.1];
     let mut g = c.benchmark_group("rbf_shipped");
     let mut k = 0;
     g.throughput(Throughput::Elements(net.forward_flops()));
@@ -136,7 +137,7 @@ fn shipped(c: &mut Criterion) {
     });
     g.throughput(Throughput::Elements(net.ebp_weights_flops()));
     g.bench_with_input(BenchmarkId::new("ebp_weights_only", n), &n, |b, _| {
-        b.iter(|| black_box(net.ebp_step(black_box(next(&xs, &mut k)), &y, &rates)))
+        b.iter(|| black_box(net.ebp_step(black_box(next(&xs, &mut k)), &Y, &rates)))
     });
     g.finish();
 }
