@@ -152,6 +152,9 @@ pub struct Overrides {
     /// Joint speed (rad/s) that ends a DAgger episode.
     #[arg(long)]
     pub dagger_max_speed: Option<f64>,
+    /// EBP rate on weights and bias of the loaded, adapting DAgger moves.
+    #[arg(long)]
+    pub dagger_eta: Option<f64>,
     /// Train rows per fit drawn from the first 0.2 s of moves from rest (0 = none).
     #[arg(long)]
     pub starts: Option<usize>,
@@ -195,6 +198,7 @@ impl Overrides {
         rc.dagger_long = self.dagger_long.unwrap_or(rc.dagger_long);
         rc.dagger_payload = self.dagger_payload.unwrap_or(rc.dagger_payload);
         rc.dagger_max_speed = self.dagger_max_speed.unwrap_or(rc.dagger_max_speed);
+        rc.dagger_eta = self.dagger_eta.unwrap_or(rc.dagger_eta);
         rc.starts = self.starts.unwrap_or(rc.starts);
         rc.output_scale = self.output_scale.unwrap_or(rc.output_scale);
     }
@@ -234,6 +238,8 @@ pub struct RecipeConfig {
     pub dagger_payload: usize,
     /// Joint speed (rad/s) that ends a DAgger episode.
     pub dagger_max_speed: f64,
+    /// EBP rate on weights and bias of the loaded DAgger moves.
+    pub dagger_eta: f64,
     /// Train rows per fit drawn from the first [`START_WINDOW_S`] of moves from rest (see
     /// [`start_pool_config`]); 0 = none.
     pub starts: usize,
@@ -283,6 +289,7 @@ pub fn recipe(r: Recipe, seed: u64) -> RecipeConfig {
             dagger_long: 0,
             dagger_payload: 0,
             dagger_max_speed: 10.0,
+            dagger_eta: validate::DAGGER_ETA,
             starts: 0,
             output_scale: OutputScale::Train,
         },
@@ -315,6 +322,7 @@ pub fn recipe(r: Recipe, seed: u64) -> RecipeConfig {
             dagger_long: 200,
             dagger_payload: 200,
             dagger_max_speed: 20.0,
+            dagger_eta: validate::DAGGER_ETA,
             // `--starts 2000` (variant K) fits the first 0.2 s of moves better but lost more
             // arms frozen on fresh seeded moves (docs/learning.md), so it stays off.
             starts: 0,
@@ -498,6 +506,10 @@ pub fn run_recipe(rc: &RecipeConfig, progress: bool) -> Model {
     if rc.dagger_max_speed != 10.0 {
         meta.insert("dagger_max_speed".into(), rc.dagger_max_speed.to_string());
     }
+    // Recorded only off the shipped rate, so that the shipped file stays byte-stable.
+    if rc.dagger_payload > 0 && rc.dagger_eta != validate::DAGGER_ETA {
+        meta.insert("dagger_eta".into(), rc.dagger_eta.to_string());
+    }
     if starts > 0 {
         meta.insert("recipe_starts".into(), starts.to_string());
         meta.insert("recipe_start_window_s".into(), START_WINDOW_S.to_string());
@@ -531,6 +543,7 @@ pub fn run_recipe(rc: &RecipeConfig, progress: bool) -> Model {
                 payload: rc.dagger_payload,
                 stride: rc.dagger_stride,
                 max_speed: rc.dagger_max_speed,
+                eta: rc.dagger_eta,
             },
         );
         agg.extend(&extra);

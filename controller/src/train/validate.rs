@@ -167,16 +167,21 @@ pub struct DaggerRound {
     /// An episode ends when a joint moves faster than this (rad/s): the network has left the
     /// region worth learning (the plant's protective stop is at 20 rad/s).
     pub max_speed: f64,
+    /// EBP rate on weights and bias of the loaded moves ([`DAGGER_ETA`] in the shipped recipe).
+    pub eta: f64,
 }
 
-/// The adaptation of the loaded DAgger moves, pinned here (not [`AdaptConfig::default`]) so
-/// that tuning the service's rates does not change what a recipe rebuilds: the rates the
-/// shipped model was trained with (weights and bias 1.25e-4, centers and γ 1e-6).
-pub fn dagger_adapt() -> AdaptConfig {
+/// The EBP rate on weights and bias of the loaded DAgger moves in the shipped recipe (R8 was
+/// trained with it), pinned here rather than taken from [`AdaptConfig::default`] so that tuning
+/// the service's rate does not change what a recipe rebuilds.
+pub const DAGGER_ETA: f64 = 1.25e-4;
+
+/// The adaptation of the loaded DAgger moves: weights and bias at `eta`, centers and γ at 1e-6.
+pub fn dagger_adapt(eta: f64) -> AdaptConfig {
     AdaptConfig {
         rates: EbpRates {
-            weights: 1.25e-4,
-            bias: 1.25e-4,
+            weights: eta,
+            bias: eta,
             centers: 1e-6,
             gamma: 1e-6,
             max_step: 0.05,
@@ -212,7 +217,7 @@ pub fn dagger_round(net: &RbfNetwork, seed: u64, r: &DaggerRound) -> Dataset {
             let mut d = Dataset::default();
             let mut runner = Runner::new(sc.clone(), PlantOptions::default());
             // Frozen on the unloaded moves (their scenarios do not adapt), adapting on the rest.
-            let mut c = Controller::rbf(net.clone(), dagger_adapt());
+            let mut c = Controller::rbf(net.clone(), dagger_adapt(r.eta));
             let phase = i % stride;
             while let Some(s) = runner.observe() {
                 // A diverging network leaves the region worth learning: stop the episode there.
