@@ -1,7 +1,8 @@
 //! `reach-controller train` gives the same model file, byte for byte, for a seed, whatever the
 //! thread count (a small recipe; the shipped model is rebuilt by the same code path), also with
 //! the start pool of `--starts`, the per-row tubes of `--epsilon-end` and the fixed output
-//! normalisation of `--output-scale base` and the per-joint tubes of `--epsilon-nm`.
+//! normalisation of `--output-scale base`, the per-joint tubes of `--epsilon-nm` and the DAgger
+//! moves' EBP rate of `--dagger-eta`.
 
 #[path = "faults_common.rs"]
 mod common;
@@ -65,6 +66,8 @@ fn train_is_bit_for_bit_repeatable_across_thread_counts() {
         ("--epsilon-end", "0.002"),
         ("--output-scale", "base"),
         ("--epsilon-nm", "0.3,0.3,0.05"),
+        // The loaded DAgger moves adapting at the service's rate instead of the recipe's.
+        ("--dagger-eta", "6e-5"),
     ] {
         let one = run("1", "one.safetensors", &[flag, value]);
         let two = run("2", "two.safetensors", &[flag, value]);

@@ -346,6 +346,24 @@ fn check_epsilon_end(e: Option<f64>) -> Result<(), ExitCode> {
     }
 }
 
+/// `--dagger-eta` (a finite rate >= 0; 0 freezes the loaded DAgger moves) and
+/// `--dagger-max-speed` (a finite speed > 0) of `train`.
+fn check_dagger(o: &Overrides) -> Result<(), ExitCode> {
+    if let Some(e) = o.dagger_eta {
+        if !(e >= 0.0 && e.is_finite()) {
+            return Err(fail("--dagger-eta must be a finite number >= 0"));
+        }
+    }
+    if let Some(v) = o.dagger_max_speed {
+        if !(v > 0.0 && v.is_finite()) {
+            return Err(fail(
+                "--dagger-max-speed must be a finite speed > 0 (rad/s)",
+            ));
+        }
+    }
+    Ok(())
+}
+
 /// `--epsilon-nm` of `fit` and `train`: absent, or three finite numbers > 0, and not with
 /// `--epsilon-end`; returns the tubes.
 fn check_epsilon_nm(
@@ -621,6 +639,9 @@ fn print_validation(rows: &[validate::Compared], s: &validate::Summary) {
 }
 
 pub fn train_main(a: TrainArgs) -> ExitCode {
+    if let Err(e) = check_dagger(&a.over) {
+        return e;
+    }
     let mut rc = recipe(a.recipe, a.seed);
     a.over.apply(&mut rc);
     if let Err(e) = check_epsilon_end(rc.fit.epsilon_end) {
@@ -674,6 +695,28 @@ pub fn validate_main(a: ValidateArgs) -> ExitCode {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// `--dagger-eta` and `--dagger-max-speed` refuse what would silently train nonsense.
+    #[test]
+    fn dagger_overrides_are_checked() {
+        let with = |eta: Option<f64>, speed: Option<f64>| {
+            check_dagger(&Overrides {
+                dagger_eta: eta,
+                dagger_max_speed: speed,
+                ..Overrides::default()
+            })
+            .is_ok()
+        };
+        assert!(with(None, None));
+        assert!(with(Some(6e-5), Some(20.0)));
+        assert!(with(Some(0.0), None), "0 freezes the loaded DAgger moves");
+        for bad in [-1e-5, f64::NAN, f64::INFINITY] {
+            assert!(!with(Some(bad), None), "--dagger-eta {bad}");
+        }
+        for bad in [0.0, -3.0, f64::NAN, f64::INFINITY] {
+            assert!(!with(None, Some(bad)), "--dagger-max-speed {bad}");
+        }
+    }
 
     /// The shipped recipe fits tubes in Nm; a relative --epsilon or --epsilon-end replaces
     /// them (they cannot be combined), and other overrides keep them.
