@@ -349,17 +349,15 @@ fn check_epsilon_end(e: Option<f64>) -> Result<(), ExitCode> {
 /// `--dagger-eta` (a finite rate >= 0; 0 freezes the loaded DAgger moves) and
 /// `--dagger-max-speed` (a finite speed > 0) of `train`.
 fn check_dagger(o: &Overrides) -> Result<(), ExitCode> {
-    if let Some(e) = o.dagger_eta {
-        if !(e >= 0.0 && e.is_finite()) {
-            return Err(fail("--dagger-eta must be a finite number >= 0"));
-        }
+    if o.dagger_eta.is_some_and(|e| !(e >= 0.0 && e.is_finite())) {
+        return Err(fail("--dagger-eta must be a finite number >= 0"));
     }
-    if let Some(v) = o.dagger_max_speed {
-        if !(v > 0.0 && v.is_finite()) {
-            return Err(fail(
-                "--dagger-max-speed must be a finite speed > 0 (rad/s)",
-            ));
-        }
+    if o.dagger_max_speed
+        .is_some_and(|v| !(v > 0.0 && v.is_finite()))
+    {
+        return Err(fail(
+            "--dagger-max-speed must be a finite speed > 0 (rad/s)",
+        ));
     }
     Ok(())
 }
