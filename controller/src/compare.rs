@@ -132,7 +132,13 @@ pub fn main(a: CompareArgs) -> ExitCode {
         eprintln!("error: --payloads: {p} is outside [0, 10] kg");
         return ExitCode::from(2);
     }
-    let cfg = a.adapt.config();
+    let cfg = match a.adapt.config() {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::from(2);
+        }
+    };
     let mut rows = Vec::new();
     for &p in &a.payloads {
         let moves = random_moves(a.seed, a.moves, p, 15.0);

@@ -113,7 +113,34 @@ pub struct AdaptArgs {
 }
 
 impl AdaptArgs {
-    pub fn config(&self) -> reach_shared::control::AdaptConfig {
+    /// The adaptation these flags ask for, or a message naming the first flag that would make
+    /// the EBP step nonsense: rates must be finite and >= 0 (0 switches that part off), the
+    /// error clamp > 0 (inf = no clamp), the NLMS δ finite and > 0.
+    pub fn config(&self) -> Result<reach_shared::control::AdaptConfig, String> {
+        let rate = |flag: &str, v: f64| {
+            if v.is_finite() && v >= 0.0 {
+                Ok(())
+            } else {
+                Err(format!("{flag} {v} must be a finite rate >= 0"))
+            }
+        };
+        rate("--eta", self.eta)?;
+        rate("--eta-centers", self.eta_centers)?;
+        rate("--eta-gamma", self.eta_gamma)?;
+        if let Some(b) = self.eta_bias {
+            rate("--eta-bias", b)?;
+        }
+        if self.ebp_max_error.is_nan() || self.ebp_max_error <= 0.0 {
+            return Err(format!(
+                "--ebp-max-error {} must be > 0 (inf = no clamp)",
+                self.ebp_max_error
+            ));
+        }
+        if let Some(d) = self.ebp_nlms
+            && !(d.is_finite() && d > 0.0)
+        {
+            return Err(format!("--ebp-nlms {d} must be a finite number > 0"));
+        }
         let mut c = reach_shared::control::AdaptConfig::default();
         c.rates.weights = self.eta;
         c.rates.bias = self.eta_bias.unwrap_or(self.eta);
@@ -121,7 +148,7 @@ impl AdaptArgs {
         c.rates.centers = self.eta_centers;
         c.rates.gamma = self.eta_gamma;
         c.rates.max_error = self.ebp_max_error;
-        c
+        Ok(c)
     }
 }
 
@@ -137,5 +164,38 @@ fn main() -> ExitCode {
         Cmd::Eval(a) => train::eval::main(a),
         Cmd::Plot(a) => plot::main(a),
         Cmd::Compare(a) => compare::main(a),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[derive(Parser)]
+    struct Flags {
+        #[command(flatten)]
+        adapt: AdaptArgs,
+    }
+
+    fn parse(args: &[&str]) -> AdaptArgs {
+        let mut v = vec!["x"];
+        v.extend_from_slice(args);
+        Flags::try_parse_from(v).unwrap().adapt
+    }
+
+    /// The service's adaptation flags refuse rates that would make the EBP step nonsense
+    /// (a negative `--eta` lost the arm with exit 0 before), naming the flag.
+    #[test]
+    fn adapt_flags_are_checked() {
+        assert!(parse(&[]).config().is_ok(), "the defaults");
+        let err = |args: &[&str]| parse(args).config().unwrap_err();
+        assert!(err(&["--eta=-1"]).starts_with("--eta "));
+        assert!(err(&["--eta-bias=nan"]).starts_with("--eta-bias "));
+        assert!(err(&["--eta-centers=inf"]).starts_with("--eta-centers "));
+        assert!(err(&["--eta-gamma=-1e-6"]).starts_with("--eta-gamma "));
+        assert!(err(&["--ebp-max-error=0"]).starts_with("--ebp-max-error "));
+        assert!(err(&["--ebp-nlms=-5"]).starts_with("--ebp-nlms "));
+        let inf = parse(&["--ebp-max-error", "inf", "--eta", "0"]);
+        assert!(inf.config().is_ok(), "no clamp, and a frozen network");
     }
 }

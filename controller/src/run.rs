@@ -137,9 +137,9 @@ fn daemon(a: &RunArgs) -> Result<(), (u8, String)> {
     {
         return Err((2, "--max-idle must be >= 0 seconds".into()));
     }
-    let mut ctrl =
-        crate::simulate::build_controller_with(a.controller, a.model.as_deref(), a.adapt.config())
-            .map_err(|(m, c)| (c, m))?;
+    let adapt = a.adapt.config().map_err(|m| (2, m))?;
+    let mut ctrl = crate::simulate::build_controller_with(a.controller, a.model.as_deref(), adapt)
+        .map_err(|(m, c)| (c, m))?;
     signal::install().map_err(|e| (1, format!("cannot install signal handlers: {e}")))?;
     let cfg = transport::config(&a.service_prefix, a.iox_config.as_deref()).map_err(setup_err)?;
     let (node, _cleanup) = transport::open_node("reach-controller", &cfg).map_err(setup_err)?;

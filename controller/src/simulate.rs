@@ -81,6 +81,13 @@ pub fn main(a: SimulateArgs) -> ExitCode {
         );
         return ExitCode::from(2);
     }
+    let adapt = match a.adapt.config() {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::from(2);
+        }
+    };
     let mut ctrl = if a.teacher_knows_payload {
         if a.controller != ControllerArg::Teacher {
             eprintln!("error: --teacher-knows-payload needs --controller teacher");
@@ -88,7 +95,7 @@ pub fn main(a: SimulateArgs) -> ExitCode {
         }
         None
     } else {
-        match build_controller_with(a.controller, a.model.as_deref(), a.adapt.config()) {
+        match build_controller_with(a.controller, a.model.as_deref(), adapt) {
             Ok(c) => Some(c),
             Err((msg, code)) => {
                 eprintln!("error: {msg}");
