@@ -61,6 +61,9 @@ pub struct Counts {
     pub dropped_rows: u64,
     /// Periods that started late by more than one period (the loop fell behind).
     pub overruns: u64,
+    /// The sample of the first miss, if any: log rows before it are exactly the in-process
+    /// simulation's (the e2e tests compare that much of a run with misses).
+    pub first_miss: Option<u64>,
     pub errors: HotErrors,
     /// This run's id on the wire: the runner's (from --seed) mixed with the start time and pid,
     /// so that a restarted plant with the same seed is a new plant to the controller.
@@ -443,6 +446,9 @@ impl Loop<'_, '_> {
                 }
             }
             self.c.hold = hold.counts;
+            if missed && self.c.first_miss.is_none() {
+                self.c.first_miss = Some(k);
+            }
             let row = self.runner.apply(tau, missed);
             hold.applied(row.tau);
             self.c.samples += 1;
@@ -542,6 +548,7 @@ fn summarise(
             "wall_s": wall_s,
             "misses": c.hold.misses,
             "max_consecutive_misses": c.hold.max_consecutive_misses,
+            "first_miss_sample": c.first_miss,
             "safe_holds": c.hold.holds,
             "safe_hold_periods": c.hold.hold_periods,
             "protective_stops": c.hold.protective_stops,

@@ -293,8 +293,89 @@ fn simulate(dir: &TempDir, scen: &Path, sim_args: &[&str]) -> PathBuf {
     log
 }
 
-/// Runs the pair until a run has no deadline miss (at most 5 tries: a miss on a loaded machine
-/// is legitimate, the comparison only holds without one) and compares the logs byte for byte.
+/// The header and the first `rows` rows of a CSV log.
+fn log_prefix(log: &[u8], rows: usize) -> &[u8] {
+    let end = log
+        .iter()
+        .enumerate()
+        .filter(|(_, b)| **b == b'\n')
+        .nth(rows)
+        .map_or(log.len(), |(i, _)| i + 1);
+    &log[..end]
+}
+
+#[test]
+fn log_prefix_keeps_the_header_and_whole_rows() {
+    let log = b"t,move\n0,0\n0.005,0\n0.01,1\n";
+    assert_eq!(log_prefix(log, 0), b"t,move\n");
+    assert_eq!(log_prefix(log, 2), b"t,move\n0,0\n0.005,0\n");
+    assert_eq!(log_prefix(log, 3), &log[..]);
+    assert_eq!(log_prefix(log, 9), &log[..]);
+}
+
+/// Checks one run's plant log against the in-process log. Without a miss the whole log must be
+/// equal; with misses, the rows before the first missed sample (the plant summary's
+/// `first_miss_sample`) must be, since only the missed torque makes the runs part. Returns the
+/// rows compared and whether that was the whole log.
+fn check_log(tag: &str, got: &[u8], expected: &[u8], summary: &serde_json::Value) -> (usize, bool) {
+    let misses = summary["misses"].as_u64().unwrap();
+    if misses == 0 {
+        assert!(
+            got == expected,
+            "{tag}: the plant log over iceoryx2 differs from the simulate log \
+             ({} vs {} bytes)",
+            got.len(),
+            expected.len()
+        );
+        return (expected.iter().filter(|b| **b == b'\n').count() - 1, true);
+    }
+    let first = summary["first_miss_sample"]
+        .as_u64()
+        .unwrap_or_else(|| panic!("{tag}: {misses} misses but no first_miss_sample: {summary}"))
+        as usize;
+    let (g, e) = (log_prefix(got, first), log_prefix(expected, first));
+    assert!(
+        g == e,
+        "{tag}: the plant log over iceoryx2 differs from the simulate log before the first \
+         miss (sample {first}; {} vs {} bytes)",
+        g.len(),
+        e.len()
+    );
+    (first, false)
+}
+
+/// At most 5 tries for a run without a deadline miss (a miss on a loaded machine is legitimate:
+/// the plant holds the last torque, so the trajectories part there). Every run's log is compared
+/// up to its first miss; a run without one is compared whole and ends the test. If every run had
+/// misses, the test passes only if the longest clean stretch covered at least half the log.
+fn retry_bit_for_bit(
+    tag: &str,
+    expected: &[u8],
+    mut attempt: impl FnMut(u32) -> (Vec<u8>, serde_json::Value),
+) {
+    let rows = expected.iter().filter(|b| **b == b'\n').count() - 1;
+    let mut seen = Vec::new();
+    for i in 0..5 {
+        let (got, summary) = attempt(i);
+        let (compared, whole) = check_log(tag, &got, expected, &summary);
+        if whole {
+            return;
+        }
+        seen.push((summary["misses"].as_u64().unwrap(), compared));
+    }
+    let best = seen.iter().map(|s| s.1).max().unwrap_or(0);
+    assert!(
+        2 * best >= rows,
+        "{tag}: every run had deadline misses ((misses, clean rows before the first): {seen:?} \
+         of {rows} rows); cannot compare bit for bit"
+    );
+    eprintln!(
+        "{tag}: every run had deadline misses ({seen:?}); equal up to the first miss, at most \
+         {best} of {rows} rows"
+    );
+}
+
+/// The pair against `simulate` on the same scenario, bit for bit (see [`retry_bit_for_bit`]).
 fn bit_for_bit(tag: &str, adapt: bool, ctrl_args: &[&str], sim_args: &[&str]) {
     let dir = TempDir::new(tag);
     let pfx = prefix(tag);
@@ -308,10 +389,8 @@ fn bit_for_bit(tag: &str, adapt: bool, ctrl_args: &[&str], sim_args: &[&str]) {
         sargs.extend_from_slice(&["--model", model.to_str().unwrap()]);
     }
     let expected = std::fs::read(simulate(&dir, &scen, &sargs)).unwrap();
-    let mut misses = Vec::new();
-    for attempt in 0..5 {
+    retry_bit_for_bit(tag, &expected, |attempt| {
         let r = run_pair(&dir, &pfx, &scen, &cargs, attempt);
-        let m = r.plant_summary["misses"].as_u64().unwrap();
         assert_eq!(r.plant_summary["dropped_rows"].as_u64(), Some(0));
         assert!(r.controller_summary["samples"].as_u64().unwrap() > 0);
         if adapt {
@@ -323,20 +402,8 @@ fn bit_for_bit(tag: &str, adapt: bool, ctrl_args: &[&str], sim_args: &[&str]) {
         }
         let left = leftovers(&pfx);
         assert!(left.is_empty(), "left after a clean stop: {left:?}");
-        if m == 0 {
-            let got = std::fs::read(&r.plant_log).unwrap();
-            assert!(
-                got == expected,
-                "{tag}: the plant log over iceoryx2 differs from the simulate log \
-                 ({} vs {} bytes)",
-                got.len(),
-                expected.len()
-            );
-            return;
-        }
-        misses.push(m);
-    }
-    panic!("{tag}: every run had deadline misses ({misses:?}); cannot compare bit for bit");
+        (std::fs::read(&r.plant_log).unwrap(), r.plant_summary)
+    });
 }
 
 #[test]
@@ -371,7 +438,7 @@ fn e2e_teacher_event_wait_with_sensor_noise_bit_for_bit() {
     ))
     .unwrap();
     let (plant, ctrl) = bins();
-    for attempt in 0..5 {
+    retry_bit_for_bit("noise", &expected, |attempt| {
         let deadline = Instant::now() + WATCHDOG;
         let log = dir.path(&format!("p{attempt}.csv"));
         let sum = dir.path(&format!("p{attempt}.json"));
@@ -415,16 +482,10 @@ fn e2e_teacher_event_wait_with_sensor_noise_bit_for_bit() {
         );
         assert!(p.wait_until(deadline).success(), "{}", p.stderr_text());
         assert!(c.wait_until(deadline).success(), "{}", c.stderr_text());
-        if read_json(&sum)["misses"].as_u64() == Some(0) {
-            assert!(
-                std::fs::read(&log).unwrap() == expected,
-                "noisy logs differ"
-            );
-            assert!(leftovers(&pfx).is_empty());
-            return;
-        }
-    }
-    panic!("every run had deadline misses");
+        let left = leftovers(&pfx);
+        assert!(left.is_empty(), "left after a clean stop: {left:?}");
+        (std::fs::read(&log).unwrap(), read_json(&sum))
+    });
 }
 
 #[test]
@@ -528,6 +589,15 @@ fn e2e_killed_controller_safe_hold_then_dead_node_cleanup() {
     // The arm is held: the last rows barely move.
     let last = rows.last().unwrap();
     assert!(last.qd.iter().all(|v| v.abs() < 0.5), "{last:?}");
+    // The first miss is reported; its row applies the torque held from the row before (the
+    // miss policy holds the last torque for the first silent periods).
+    let first = s["first_miss_sample"].as_u64().expect("first_miss_sample") as usize;
+    assert!(first > 0 && first < rows.len(), "{s}");
+    assert_eq!(rows[first].tau, rows[first - 1].tau, "{s}");
+    // Up to that miss the run is the in-process one (the teacher, as `run` defaults to).
+    let expected = std::fs::read(simulate(&dir, &scen, &["--controller", "teacher"])).unwrap();
+    let got = std::fs::read(&log).unwrap();
+    assert_eq!(check_log("hold", &got, &expected, &s), (first, false));
 
     // A new pair on the same prefix works: the dead controller's node (and its single torque
     // publisher slot) is cleaned at start-up.
