@@ -136,9 +136,10 @@ impl Drop for Proc {
     }
 }
 
-/// A short scenario at 200 Hz: a 5 ms period leaves room for the tests' deadline (4.5 ms) on a
-/// busy 2-core machine.
-const SCENARIO: &str = "rate_hz = 200\nstart = [0.40, 0.00, -0.20]\nadapt = ADAPT\n\
+/// A short scenario at 100 Hz: a 10 ms period leaves room for the tests' deadline (9.5 ms) on a
+/// busy 2-core machine. At 200 Hz with 4.5 ms, five runs in a row had misses from the first
+/// samples on with three other busy threads on the two cores; at 100 Hz, with five, none did.
+const SCENARIO: &str = "rate_hz = 100\nstart = [0.40, 0.00, -0.20]\nadapt = ADAPT\n\
     [[move]]\ntarget = [0.45, 0.10, -0.10]\ndamping = 450\ntimeout_s = 0.8\n\
     [[move]]\ntarget = [0.40, -0.05, -0.15]\ndamping = 850\npayload_kg = 1.0\ntimeout_s = 0.4\n";
 
@@ -249,10 +250,10 @@ fn run_pair(dir: &TempDir, pfx: &str, scen: &Path, ctrl_args: &[&str], attempt: 
             pfx,
             "--wait-for-controller",
             "20",
-            // 4.5 ms of the 5 ms period: the comparison needs a run without misses, and the
+            // 9.5 ms of the 10 ms period: the comparison needs a run without misses, and the
             // test machine may be busy with other builds.
             "--deadline-us",
-            "4500",
+            "9500",
         ],
         dir,
     );
@@ -476,7 +477,7 @@ fn e2e_teacher_event_wait_with_sensor_noise_bit_for_bit() {
                 "--seed",
                 "7",
                 "--deadline-us",
-                "4500",
+                "9500",
             ],
             &dir,
         );
