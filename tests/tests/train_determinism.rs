@@ -66,8 +66,9 @@ fn train_is_bit_for_bit_repeatable_across_thread_counts() {
         ("--epsilon-end", "0.002"),
         ("--output-scale", "base"),
         ("--epsilon-nm", "0.3,0.3,0.05"),
-        // The loaded DAgger moves adapting at the service's rate instead of the recipe's.
-        ("--dagger-eta", "6e-5"),
+        // The loaded DAgger moves adapting at the rate of the models up to R8 instead of the
+        // recipe's (the service's) rate.
+        ("--dagger-eta", "1.25e-4"),
     ] {
         let one = run("1", "one.safetensors", &[flag, value]);
         let two = run("2", "two.safetensors", &[flag, value]);

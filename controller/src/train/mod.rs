@@ -522,8 +522,8 @@ pub fn run_recipe(rc: &RecipeConfig, progress: bool) -> Model {
     if rc.dagger_max_speed != 10.0 {
         meta.insert("dagger_max_speed".into(), rc.dagger_max_speed.to_string());
     }
-    // Recorded only off the shipped rate, so that the shipped file stays byte-stable.
-    if rc.dagger_payload > 0 && rc.dagger_eta != validate::DAGGER_ETA {
+    // Recorded except at the rate of the models before R8e, whose files stay byte-stable.
+    if rc.dagger_payload > 0 && rc.dagger_eta != validate::DAGGER_ETA_UNRECORDED {
         meta.insert("dagger_eta".into(), rc.dagger_eta.to_string());
     }
     if starts > 0 {

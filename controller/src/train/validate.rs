@@ -171,10 +171,16 @@ pub struct DaggerRound {
     pub eta: f64,
 }
 
-/// The EBP rate on weights and bias of the loaded DAgger moves in the shipped recipe (R8 was
-/// trained with it), pinned here rather than taken from [`AdaptConfig::default`] so that tuning
-/// the service's rate does not change what a recipe rebuilds.
-pub const DAGGER_ETA: f64 = 1.25e-4;
+/// The EBP rate on weights and bias of the loaded DAgger moves in the shipped recipe: the
+/// service's rate (R8e, shipped from 2026-12-17, was trained with it; docs/learning.md), pinned
+/// here rather than taken from [`AdaptConfig::default`] so that tuning the service's rate does
+/// not change what a recipe rebuilds.
+pub const DAGGER_ETA: f64 = 6e-5;
+
+/// The loaded DAgger moves' rate of the models up to R8 (J, R3, R8), whose files record no
+/// `dagger_eta`: any other rate is recorded in the model's metadata, so `train --dagger-eta
+/// 1.25e-4 --epsilon-nm 0.030,0.063,0.010` still rebuilds R8 byte for byte.
+pub const DAGGER_ETA_UNRECORDED: f64 = 1.25e-4;
 
 /// The adaptation of the loaded DAgger moves: weights and bias at `eta`, centers and γ at 1e-6.
 pub fn dagger_adapt(eta: f64) -> AdaptConfig {
