@@ -81,6 +81,9 @@ fn train_is_bit_for_bit_repeatable_across_thread_counts() {
     // The recipe's own DAgger rate given as a flag writes the default's bytes (the shipped model
     // was written that way before 6e-5 became the recipe's rate).
     let same = run("2", "same.safetensors", &["--dagger-eta", "6e-5"]);
-    assert!(same == a, "--dagger-eta 6e-5 (the recipe's rate) changed the model");
+    assert!(
+        same == a,
+        "--dagger-eta 6e-5 (the recipe's rate) changed the model"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
