@@ -294,6 +294,11 @@ fn simulate(dir: &TempDir, scen: &Path, sim_args: &[&str]) -> PathBuf {
     log
 }
 
+/// The data rows of a CSV log (the lines after its header).
+fn log_rows(log: &[u8]) -> usize {
+    log.iter().filter(|b| **b == b'\n').count() - 1
+}
+
 /// The header and the first `rows` rows of a CSV log.
 fn log_prefix(log: &[u8], rows: usize) -> &[u8] {
     let end = log
@@ -328,7 +333,7 @@ fn check_log(tag: &str, got: &[u8], expected: &[u8], summary: &serde_json::Value
             got.len(),
             expected.len()
         );
-        return (expected.iter().filter(|b| **b == b'\n').count() - 1, true);
+        return (log_rows(expected), true);
     }
     let first = summary["first_miss_sample"]
         .as_u64()
@@ -354,7 +359,7 @@ fn retry_bit_for_bit(
     expected: &[u8],
     mut attempt: impl FnMut(u32) -> (Vec<u8>, serde_json::Value),
 ) {
-    let rows = expected.iter().filter(|b| **b == b'\n').count() - 1;
+    let rows = log_rows(expected);
     let mut seen = Vec::new();
     for i in 0..5 {
         let (got, summary) = attempt(i);
