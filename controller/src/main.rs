@@ -110,6 +110,9 @@ pub struct AdaptArgs {
     /// Normalised LMS for the weights: divide --eta by DELTA + Σφ² (see docs/adaptation.md).
     #[arg(long)]
     pub ebp_nlms: Option<f64>,
+    /// Cap on the weight step's loop gain η·Σφ² (inf = no cap; see docs/adaptation.md).
+    #[arg(long, default_value_t = reach_shared::control::AdaptConfig::default().rates.max_gain)]
+    pub ebp_max_gain: f64,
 }
 
 impl AdaptArgs {
@@ -141,6 +144,12 @@ impl AdaptArgs {
         {
             return Err(format!("--ebp-nlms {d} must be a finite number > 0"));
         }
+        if self.ebp_max_gain.is_nan() || self.ebp_max_gain <= 0.0 {
+            return Err(format!(
+                "--ebp-max-gain {} must be > 0 (inf = no cap)",
+                self.ebp_max_gain
+            ));
+        }
         let mut c = reach_shared::control::AdaptConfig::default();
         c.rates.weights = self.eta;
         c.rates.bias = self.eta_bias.unwrap_or(self.eta);
@@ -148,6 +157,7 @@ impl AdaptArgs {
         c.rates.centers = self.eta_centers;
         c.rates.gamma = self.eta_gamma;
         c.rates.max_error = self.ebp_max_error;
+        c.rates.max_gain = self.ebp_max_gain;
         Ok(c)
     }
 }
@@ -195,6 +205,8 @@ mod tests {
         assert!(err(&["--eta-gamma=-1e-6"]).starts_with("--eta-gamma "));
         assert!(err(&["--ebp-max-error=0"]).starts_with("--ebp-max-error "));
         assert!(err(&["--ebp-nlms=-5"]).starts_with("--ebp-nlms "));
+        assert!(err(&["--ebp-max-gain=0"]).starts_with("--ebp-max-gain "));
+        assert!(err(&["--ebp-max-gain=nan"]).starts_with("--ebp-max-gain "));
         let inf = parse(&["--ebp-max-error", "inf", "--eta", "0"]);
         assert!(inf.config().is_ok(), "no clamp, and a frozen network");
     }

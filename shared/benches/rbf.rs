@@ -12,7 +12,7 @@ use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_m
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use reach_shared::control::AdaptConfig;
-use reach_shared::rbf::{self, DIM, OUT, RbfNetwork, RbfParams};
+use reach_shared::rbf::{self, DIM, EbpRates, OUT, RbfNetwork, RbfParams};
 
 const SIZES: [usize; 3] = [1000, 5000, 10_000];
 
@@ -139,6 +139,16 @@ fn shipped(c: &mut Criterion) {
     g.bench_with_input(BenchmarkId::new("ebp_weights_only", n), &n, |b, _| {
         b.iter(|| black_box(net.ebp_step(black_box(next(&xs, &mut k)), &Y, &rates)))
     });
+    // The same step without the gain cap (`EbpRates::max_gain`): what the Σφ² pass costs.
+    let uncapped = EbpRates {
+        max_gain: f64::INFINITY,
+        ..rates
+    };
+    g.bench_with_input(
+        BenchmarkId::new("ebp_weights_only_uncapped", n),
+        &n,
+        |b, _| b.iter(|| black_box(net.ebp_step(black_box(next(&xs, &mut k)), &Y, &uncapped))),
+    );
     g.finish();
 }
 

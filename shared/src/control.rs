@@ -62,6 +62,14 @@ pub struct AdaptConfig {
     pub skip_saturated: bool,
 }
 
+/// The service's cap on the EBP weight step's loop gain η·Σφ² (`EbpRates::max_gain`), chosen
+/// by measurement on R8e (docs/adaptation.md, "Chatter at rest"): uncapped, η = 6e-5 makes the
+/// gain 0.36–0.46 at rest on a target (Σφ² ≈ 6000–7600), where the loop through the measured
+/// acceleration rang at 200 Hz on joint 1 in 10 of the 50 moves of `pick-and-place-10`; it
+/// stopped at a cap of 0.3 and rang again at 0.4. 0.2 leaves a margin; mid-move, where Σφ² is
+/// small, the cap does not bind.
+pub const MAX_GAIN: f64 = 0.2;
+
 impl Default for AdaptConfig {
     fn default() -> Self {
         // Chosen by measurement for the shipped model R8 (docs/adaptation.md): weights and bias
@@ -81,6 +89,7 @@ impl Default for AdaptConfig {
                 max_step: 0.05,
                 max_error: 0.1,
                 nlms_delta: None,
+                max_gain: MAX_GAIN,
             },
             reset_error: 50.0,
             skip_saturated: true,

@@ -441,6 +441,13 @@ pub struct EbpRates {
     /// between the training data to thousands where they crowd (at rest on the target): a rate
     /// small enough to be stable at rest barely learns elsewhere.
     pub nlms_delta: Option<f64>,
+    /// Largest loop gain of the weight update: the weight rate is cut to `max_gain / Σᵢ φᵢ²`
+    /// wherever `weights × Σφ²` would exceed it (inf = no cap). One step moves the output at x
+    /// by the rate × Σφ² × e, and the torque it changes comes back two samples later through
+    /// the measured acceleration (input reassignment): at rest on the target, where Σφ² is in
+    /// the thousands, too large a gain makes that loop ring at a fifth of the sample rate
+    /// (docs/adaptation.md, "Chatter at rest").
+    pub max_gain: f64,
 }
 
 impl EbpRates {
@@ -454,6 +461,7 @@ impl EbpRates {
             max_step: 0.05,
             max_error: f64::INFINITY,
             nlms_delta: None,
+            max_gain: f64::INFINITY,
         }
     }
 }
@@ -685,20 +693,42 @@ impl RbfNetwork {
         Ok((e, e.map(|v| v.clamp(-me, me))))
     }
 
-    /// The bias and γ part of an EBP step, after the per-center update returned the γ gradient.
-    #[inline]
-    /// The weight rate of this step: `rates.weights`, divided by δ + Σφ² under NLMS (φ of the
-    /// forward pass just run).
+    /// The weight rate of this step: `rates.weights`, divided by δ + Σφ² under NLMS, and cut to
+    /// `rates.max_gain / Σφ²` where it would move the output by more than that (φ of the forward
+    /// pass just run). Σφ² costs one more pass over the centers, and only when it is needed.
     fn weight_rate(&self, rates: &EbpRates) -> f64 {
-        match rates.nlms_delta {
+        if rates.nlms_delta.is_none() && !rates.max_gain.is_finite() {
+            return rates.weights;
+        }
+        let s2 = self.sum_phi_squared();
+        let w = match rates.nlms_delta {
             None => rates.weights,
-            Some(delta) => {
-                let s2: f64 = self.phi[..self.n].iter().map(|p| p * p).sum();
-                rates.weights / (delta + s2)
-            }
+            Some(delta) => rates.weights / (delta + s2),
+        };
+        if w * s2 > rates.max_gain {
+            rates.max_gain / s2
+        } else {
+            w
         }
     }
 
+    /// Σᵢ φᵢ² of the forward pass just run. Four partial sums keep it vectorisable without
+    /// reassociation flags (the same bits on every CPU).
+    fn sum_phi_squared(&self) -> f64 {
+        let phi = &self.phi[..self.n];
+        let mut acc = [0.0f64; 4];
+        let mut chunks = phi.chunks_exact(4);
+        for c in &mut chunks {
+            for l in 0..4 {
+                acc[l] += c[l] * c[l];
+            }
+        }
+        let tail: f64 = chunks.remainder().iter().map(|p| p * p).sum();
+        (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
+    }
+
+    /// The bias and γ part of an EBP step, after the per-center update returned the γ gradient.
+    #[inline]
     fn ebp_bias_gamma(&mut self, e: &[f64; OUT], gamma_grad: f64, rates: &EbpRates) {
         let (lim, g) = (rates.max_step, self.gamma);
         for (b, &eo) in self.bias.iter_mut().zip(e) {
@@ -960,6 +990,36 @@ mod tests {
                 (closed - want).abs() <= 1e-6 + 0.2 * want,
                 "closed {closed}, want {want} (Σφ² {s2})"
             );
+        }
+    }
+
+    #[test]
+    fn gain_cap_limits_the_step_where_centers_crowd_and_only_there() {
+        // On top of many centers (Σφ² large) a capped step closes `max_gain` of the error, not
+        // η·Σφ²; far from them (η·Σφ² below the cap) the step is plain LMS, bit for bit.
+        let (eta, cap) = (1e-2, 0.2);
+        for (x0, n, capped) in [(0.0, 1000usize, true), (3.0, 1000, false)] {
+            let mut rates = EbpRates::uniform(eta);
+            (rates.bias, rates.centers, rates.gamma) = (0.0, 0.0, 0.0);
+            rates.max_step = f64::INFINITY;
+            let mut plain = net(n, 11);
+            let mut a = net(n, 11);
+            rates.max_gain = cap;
+            let x = [x0; DIM];
+            let before = a.forward_normalised(&x);
+            let s2 = a.sum_phi_squared();
+            assert_eq!(capped, eta * s2 > cap, "Σφ² {s2}");
+            let y = [before[0] + 0.05, before[1], before[2]];
+            a.ebp_step(&x, &y, &rates).unwrap();
+            let closed = (a.forward_normalised(&x)[0] - before[0]) / 0.05;
+            if capped {
+                assert!((closed - cap).abs() <= 1e-9, "closed {closed}, cap {cap}");
+            } else {
+                rates.max_gain = f64::INFINITY;
+                plain.ebp_step(&x, &y, &rates).unwrap();
+                assert_eq!(a.params(), plain.params());
+                assert!((closed - eta * s2).abs() <= 1e-9, "closed {closed}");
+            }
         }
     }
 }

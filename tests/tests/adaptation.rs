@@ -1,10 +1,12 @@
 //! The shipped model, in-process: frozen it misses under an unknown payload; adapting (EBP with
 //! input reassignment) it reaches, and the pick-and-place cycle places and ends within 1 mm, also
-//! ten cycles back to back without the errors growing.
+//! ten cycles back to back without the errors growing, and at rest the adapting network's torque
+//! holds still (no chatter at the sample rate).
 
 use std::path::PathBuf;
 
 use reach_shared::control::{AdaptConfig, Controller};
+use reach_shared::log::LogRow;
 use reach_shared::model::Model;
 use reach_shared::runner::{MoveMetrics, PlantOptions};
 use reach_shared::scenario::Scenario;
@@ -15,6 +17,15 @@ fn root() -> PathBuf {
 }
 
 fn run(scenario: &str, adapt: bool, noise: f64) -> Vec<MoveMetrics> {
+    run_logged(scenario, adapt, noise, |_| ())
+}
+
+fn run_logged(
+    scenario: &str,
+    adapt: bool,
+    noise: f64,
+    mut on_row: impl FnMut(&LogRow),
+) -> Vec<MoveMetrics> {
     let model = Model::load(&root().join("models/default.safetensors")).expect("shipped model");
     let mut sc = Scenario::load(&root().join("scenarios").join(scenario)).expect("scenario");
     sc.adapt = adapt;
@@ -24,9 +35,28 @@ fn run(scenario: &str, adapt: bool, noise: f64) -> Vec<MoveMetrics> {
         seed: 5,
         ..PlantOptions::default()
     };
-    sim::simulate(&sc, &mut c, opts, |_| Ok::<(), ()>(()))
-        .unwrap()
-        .moves
+    sim::simulate(&sc, &mut c, opts, |r| {
+        on_row(r);
+        Ok::<(), ()>(())
+    })
+    .unwrap()
+    .moves
+}
+
+/// Per move, the largest |τ_{k+1} − 2τ_k + τ_{k−1}| (any joint, Nm) over its last `tail` samples.
+/// A torque that settles smoothly has a second difference near 0 there; the EBP loop ringing at
+/// a fifth of the sample rate (the chatter the gain cap removed) had 0.3–0.35 Nm on joint 1.
+fn tail_chatter(rows: &[(u32, [f64; 3])], moves: usize, tail: usize) -> Vec<f64> {
+    (0..moves as u32)
+        .map(|m| {
+            let tau: Vec<[f64; 3]> = rows.iter().filter(|r| r.0 == m).map(|r| r.1).collect();
+            let from = tau.len().saturating_sub(tail).max(1);
+            (from..tau.len().saturating_sub(1))
+                .flat_map(|k| (0..3).map(move |j| (k, j)))
+                .map(|(k, j)| (tau[k + 1][j] - 2.0 * tau[k][j] + tau[k - 1][j]).abs())
+                .fold(0.0, f64::max)
+        })
+        .collect()
 }
 
 #[test]
@@ -41,8 +71,23 @@ fn one_kilogram_frozen_misses_adaptive_reaches() {
 #[test]
 fn pick_and_place_places_within_a_millimetre_with_noise() {
     for noise in [0.0, 0.05] {
-        let m = run("pick-and-place.toml", true, noise);
+        let mut rows = Vec::new();
+        let m = run_logged("pick-and-place.toml", true, noise, |r| {
+            rows.push((r.move_index, r.tau))
+        });
         assert_eq!(m.len(), 5);
+        if noise == 0.0 {
+            // At rest on each target the torque holds still: without the gain cap the free
+            // reach after the release (move 4) rang at 200 Hz with 0.35 Nm on joint 1.
+            let chatter = tail_chatter(&rows, m.len(), 500);
+            for i in [0, 3, 4] {
+                let c = chatter[i];
+                assert!(
+                    c < 0.01,
+                    "move {i}: torque second difference {c} Nm at rest"
+                );
+            }
+        }
         // Move 3 is the place (1 kg): the goal, below 1 mm (2 mm with noise), no overshoot.
         let lim = if noise > 0.0 { 2e-3 } else { 1e-3 };
         assert!(m[3].final_error < lim, "noise {noise}, place: {:?}", m[3]);
