@@ -118,7 +118,7 @@ pub struct AdaptArgs {
 impl AdaptArgs {
     /// The adaptation these flags ask for, or a message naming the first flag that would make
     /// the EBP step nonsense: rates must be finite and >= 0 (0 switches that part off), the
-    /// error clamp > 0 (inf = no clamp), the NLMS δ finite and > 0.
+    /// error clamp and the gain cap > 0 (inf = none), the NLMS δ finite and > 0.
     pub fn config(&self) -> Result<reach_shared::control::AdaptConfig, String> {
         let rate = |flag: &str, v: f64| {
             if v.is_finite() && v >= 0.0 {
@@ -127,29 +127,27 @@ impl AdaptArgs {
                 Err(format!("{flag} {v} must be a finite rate >= 0"))
             }
         };
+        // A bound on the step: > 0, and inf switches it off.
+        let bound = |flag: &str, v: f64, inf_means: &str| {
+            if v > 0.0 {
+                Ok(())
+            } else {
+                Err(format!("{flag} {v} must be > 0 (inf = {inf_means})"))
+            }
+        };
         rate("--eta", self.eta)?;
         rate("--eta-centers", self.eta_centers)?;
         rate("--eta-gamma", self.eta_gamma)?;
         if let Some(b) = self.eta_bias {
             rate("--eta-bias", b)?;
         }
-        if self.ebp_max_error.is_nan() || self.ebp_max_error <= 0.0 {
-            return Err(format!(
-                "--ebp-max-error {} must be > 0 (inf = no clamp)",
-                self.ebp_max_error
-            ));
-        }
+        bound("--ebp-max-error", self.ebp_max_error, "no clamp")?;
         if let Some(d) = self.ebp_nlms
             && !(d.is_finite() && d > 0.0)
         {
             return Err(format!("--ebp-nlms {d} must be a finite number > 0"));
         }
-        if self.ebp_max_gain.is_nan() || self.ebp_max_gain <= 0.0 {
-            return Err(format!(
-                "--ebp-max-gain {} must be > 0 (inf = no cap)",
-                self.ebp_max_gain
-            ));
-        }
+        bound("--ebp-max-gain", self.ebp_max_gain, "no cap")?;
         let mut c = reach_shared::control::AdaptConfig::default();
         c.rates.weights = self.eta;
         c.rates.bias = self.eta_bias.unwrap_or(self.eta);
