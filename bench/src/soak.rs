@@ -90,6 +90,13 @@ pub struct SoakArgs {
     #[arg(long, value_name = "MM")]
     pub max_final_error_mm: Option<f64>,
 
+    /// Threshold on the torque ripple at rest of every pick and place move (RMS of the
+    /// torque's second difference while the tip is within 1 mm of the target; `MoveMetrics::
+    /// rest_ripple`), Nm. A still torque at rest is about 1e-5 Nm on the daemons at 1 kHz; the
+    /// EBP chatter of docs/adaptation.md ("Chatter at rest") was 0.1–0.2 Nm.
+    #[arg(long, value_name = "NM", default_value_t = 0.01)]
+    pub max_rest_ripple_nm: f64,
+
     /// Threshold: RSS growth of each daemon after the warm-up, KiB.
     #[arg(long, value_name = "KIB", default_value_t = 1024)]
     pub max_rss_growth_kib: u64,
@@ -252,6 +259,12 @@ struct CycleRecord {
     place_damping: f64,
     place_rise_s: f64,
     place_overshoot_mm: f64,
+    /// Torque ripple at rest (`MoveMetrics::rest_ripple`) of the pick and of the place move, Nm.
+    pick_rest_ripple_nm: f64,
+    place_rest_ripple_nm: f64,
+    /// Largest joint speed in the cycle's moves (pick, waypoints, place), rad/s: the margin to
+    /// the plant's protective stop.
+    max_joint_speed: f64,
     /// The pick or the place move ended on its timeout rather than at rest.
     pick_timed_out: bool,
     place_timed_out: bool,
@@ -277,7 +290,7 @@ struct Check {
 }
 
 /// Statistics of the finite values; NaN/Inf (an arm lost) are counted apart.
-fn stats_mm(v: &[f64]) -> Value {
+fn stats(v: &[f64]) -> Value {
     let mut s: Vec<f64> = v.iter().copied().filter(|x| x.is_finite()).collect();
     let non_finite = v.len() - s.len();
     if s.is_empty() {
@@ -338,6 +351,14 @@ fn run(a: &SoakArgs) -> Result<bool, String> {
     }
     if !(a.max_place_error_mm.is_finite() && a.max_place_error_mm > 0.0) {
         return Err("--max-place-error-mm must be > 0".into());
+    }
+    for (flag, v) in [
+        ("--max-final-error-mm", a.max_final_error_mm),
+        ("--max-rest-ripple-nm", Some(a.max_rest_ripple_nm)),
+    ] {
+        if v.is_some_and(|v| !(v.is_finite() && v > 0.0)) {
+            return Err(format!("{flag} must be > 0"));
+        }
     }
     let warmup = a
         .warmup
@@ -484,6 +505,8 @@ fn run(a: &SoakArgs) -> Result<bool, String> {
     let mut tracker = MoveTracker::new();
     let mut closed = 0usize;
     let mut pick_metrics: Option<MoveMetrics> = None;
+    // Largest joint speed since the last place move ended.
+    let mut cycle_speed = 0.0f64;
     let mut cycles: Vec<CycleRecord> = Vec::new();
     let mut rss: Vec<(f64, u64, u64)> = Vec::new();
     let mut next_rss = Instant::now();
@@ -511,6 +534,7 @@ fn run(a: &SoakArgs) -> Result<bool, String> {
         .map_err(|e| format!("reading the plant's log: {e}"))?;
         for (m, t_end) in ended {
             let (cycle, role) = plan.roles[m.index as usize];
+            cycle_speed = cycle_speed.max(m.max_joint_speed);
             match role {
                 Role::Pick => pick_metrics = Some(m),
                 Role::Waypoint => {}
@@ -535,6 +559,9 @@ fn run(a: &SoakArgs) -> Result<bool, String> {
                         place_damping: m.damping,
                         place_rise_s: m.rise_s,
                         place_overshoot_mm: m.overshoot * 1e3,
+                        pick_rest_ripple_nm: pick.map_or(f64::NAN, |p| p.rest_ripple),
+                        place_rest_ripple_nm: m.rest_ripple,
+                        max_joint_speed: cycle_speed,
                         pick_timed_out: pick
                             .is_some_and(|p| timed_out(&p, sc[cp.pick_move].timeout_s, a.rate)),
                         place_timed_out: timed_out(&m, sc[cp.place_move].timeout_s, a.rate),
@@ -547,11 +574,12 @@ fn run(a: &SoakArgs) -> Result<bool, String> {
                         rss_controller_kib: rc,
                     };
                     last = now;
+                    cycle_speed = 0.0;
                     if !quiet {
                         println!(
                             "cycle {:>5}  t {:>8.1} s  load {:.2} kg  wp {}  pick {:>7.3} mm{}  \
-                             place {:>7.3} mm{}  misses +{}  overruns +{}  lost +{}  rss plant \
-                             {:.2} MiB  controller {:.2} MiB",
+                             place {:>7.3} mm{}  peak {:>4.1} rad/s  ripple {:.1e} Nm  misses +{}  \
+                             overruns +{}  lost +{}  rss plant {:.2} MiB  controller {:.2} MiB",
                             rec.cycle,
                             rec.t_s,
                             rec.payload_kg,
@@ -564,6 +592,8 @@ fn run(a: &SoakArgs) -> Result<bool, String> {
                             } else {
                                 ""
                             },
+                            rec.max_joint_speed,
+                            rec.place_rest_ripple_nm.max(rec.pick_rest_ripple_nm),
                             rec.misses,
                             rec.overruns,
                             rec.lost + rec.out_of_order,
@@ -631,6 +661,14 @@ fn run(a: &SoakArgs) -> Result<bool, String> {
     let worst_place = cycles
         .iter()
         .max_by(|x, y| x.place_error_mm.total_cmp(&y.place_error_mm));
+    // Ripple of every pick and place move (NaN for a cycle cut before its pick was seen).
+    let ripple: Vec<f64> = cycles
+        .iter()
+        .flat_map(|c| [c.pick_rest_ripple_nm, c.place_rest_ripple_nm])
+        .filter(|x| !x.is_nan())
+        .collect();
+    let worst_ripple = ripple.iter().copied().fold(0.0, f64::max);
+    let speed: Vec<f64> = cycles.iter().map(|c| c.max_joint_speed).collect();
     let rss_growth = |sel: fn(&(f64, u64, u64)) -> u64| -> Value {
         let after: Vec<&(f64, u64, u64)> = rss.iter().filter(|r| r.0 >= warmup).collect();
         match after.first() {
@@ -721,6 +759,17 @@ fn run(a: &SoakArgs) -> Result<bool, String> {
             String::new(),
         );
     }
+    let over = ripple
+        .iter()
+        .filter(|&&r| r >= a.max_rest_ripple_nm)
+        .count();
+    check(
+        "every pick and place move's torque ripple at rest below the limit (Nm)",
+        worst_ripple,
+        a.max_rest_ripple_nm,
+        over == 0,
+        format!("{over} of {} moves at or above the limit", ripple.len()),
+    );
     check(
         "no lost sample (log gaps, dropped rows, transport errors)",
         lost_total as f64,
@@ -819,14 +868,17 @@ fn run(a: &SoakArgs) -> Result<bool, String> {
             "warmup_s": warmup, "bin_dir": bin_dir.display().to_string(),
             "max_place_error_mm": a.max_place_error_mm,
             "max_final_error_mm": a.max_final_error_mm,
+            "max_rest_ripple_nm": a.max_rest_ripple_nm,
             "max_rss_growth_kib": a.max_rss_growth_kib, "fail_on_misses": a.fail_on_misses,
         },
         "wall_s": wall_s,
         "plant_time_s": psum["plant_time_s"],
         "cycles_planned": plan.cycles.len(),
         "cycles_completed": cycles.len(),
-        "place_error_mm": stats_mm(&place),
-        "final_error_mm": stats_mm(&pick),
+        "place_error_mm": stats(&place),
+        "final_error_mm": stats(&pick),
+        "rest_ripple_nm": stats(&ripple),
+        "max_joint_speed": stats(&speed),
         "place_timeouts": cycles.iter().filter(|c| c.place_timed_out).count(),
         "pick_timeouts": cycles.iter().filter(|c| c.pick_timed_out).count(),
         "samples": u(&psum, "samples"),
@@ -859,12 +911,14 @@ fn run(a: &SoakArgs) -> Result<bool, String> {
 
     println!(
         "reach-bench soak: {} cycles in {wall_s:.1} s, {} samples; place error max {:.3} mm, \
-         free-reach final error max {:.3} mm; {misses} misses; {lost_total} lost, {} out of order; \
+         free-reach final error max {:.3} mm; rest ripple max {worst_ripple:.1e} Nm; peak joint \
+         speed {:.1} rad/s; {misses} misses; {lost_total} lost, {} out of order; \
          RSS growth after warm-up plant {} KiB, controller {} KiB",
         cycles.len(),
         u(&psum, "samples"),
         max_place,
         pick.iter().copied().fold(f64::NAN, f64::max),
+        speed.iter().copied().fold(0.0, f64::max),
         tail.out_of_order,
         rss_plant["growth_kib"],
         rss_ctrl["growth_kib"],

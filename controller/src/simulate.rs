@@ -33,7 +33,7 @@ pub fn build_controller_with(
 /// Prints the per-move table.
 pub fn print_table(moves: &[MoveMetrics]) {
     println!(
-        "{:>4} {:>6} {:>7} {:>12} {:>9} {:>11} {:>10} {:>8} {:>8}",
+        "{:>4} {:>6} {:>7} {:>12} {:>9} {:>11} {:>10} {:>8} {:>8} {:>10} {:>10}",
         "move",
         "C",
         "load kg",
@@ -42,11 +42,13 @@ pub fn print_table(moves: &[MoveMetrics]) {
         "overshoot mm",
         "path mm",
         "final mm",
-        "time s"
+        "time s",
+        "peak rad/s",
+        "ripple Nm"
     );
     for m in moves {
         println!(
-            "{:>4} {:>6.0} {:>7.2} {:>12.1} {:>9.3} {:>11.3} {:>10.3} {:>8.3} {:>8.3}",
+            "{:>4} {:>6.0} {:>7.2} {:>12.1} {:>9.3} {:>11.3} {:>10.3} {:>8.3} {:>8.3} {:>10.2} {:>10.1e}",
             m.index,
             m.damping,
             m.payload,
@@ -55,7 +57,9 @@ pub fn print_table(moves: &[MoveMetrics]) {
             m.overshoot * 1e3,
             m.path_deviation * 1e3,
             m.final_error * 1e3,
-            m.duration_s
+            m.duration_s,
+            m.max_joint_speed,
+            m.rest_ripple
         );
         if m.lost {
             println!(

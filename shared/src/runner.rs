@@ -268,11 +268,21 @@ pub struct MoveMetrics {
     pub duration_s: f64,
     /// Largest |τ_i| applied, Nm.
     pub max_torque: f64,
+    /// Largest |q̇_i|, rad/s: the margin to the plant's protective stop (20 rad/s by default).
+    pub max_joint_speed: f64,
+    /// Torque ripple at rest, Nm: the RMS over the rows where the tip is within
+    /// [`REST_RADIUS_M`] of the target of max_i |τ_i(k+1) − 2τ_i(k) + τ_i(k−1)| (three such rows
+    /// in a row); 0 when the move never rests there (a waypoint). A smooth settle at 1 kHz gives
+    /// about 1e-5 Nm; the EBP chatter of docs/adaptation.md gave 0.1–0.2 Nm.
+    pub rest_ripple: f64,
     /// The controller lost the arm during this move: the plant's protective stop braked it (see
     /// `hold`), and the figures include the recovery. Only the in-process simulation knows it
     /// (the log has no column for it); rows alone leave it false.
     pub lost: bool,
 }
+
+/// The tip's distance to the target within which [`MoveMetrics::rest_ripple`] counts a row, m.
+pub const REST_RADIUS_M: f64 = 1e-3;
 
 /// Computes [`MoveMetrics`] row by row (no need to hold the log).
 #[derive(Debug, Default)]
@@ -290,6 +300,11 @@ struct Track {
     last_t: f64,
     last_frac: f64,
     last_tip: [f64; 3],
+    /// Torques of the last two rows while the tip rested within [`REST_RADIUS_M`] (newest
+    /// last); cleared on a row outside it.
+    rest_tau: [Option<[f64; 3]>; 2],
+    ripple_sq: f64,
+    ripple_n: u32,
 }
 
 impl MoveTracker {
@@ -306,6 +321,9 @@ impl MoveTracker {
                 (Some(a), Some(b)) => b - a,
                 _ => f64::NAN,
             };
+            if tr.ripple_n > 0 {
+                m.rest_ripple = (tr.ripple_sq / tr.ripple_n as f64).sqrt();
+            }
             self.done.push(m);
         }
     }
@@ -334,6 +352,8 @@ impl MoveTracker {
                     path_deviation: 0.0,
                     duration_s: 0.0,
                     max_torque: 0.0,
+                    max_joint_speed: 0.0,
+                    rest_ripple: 0.0,
                     lost: false,
                 },
                 t0: row.t,
@@ -342,6 +362,9 @@ impl MoveTracker {
                 last_t: row.t,
                 last_frac: 0.0,
                 last_tip: row.tip,
+                rest_tau: [None; 2],
+                ripple_sq: 0.0,
+                ripple_n: 0,
             });
         }
         let tr = self.cur.as_mut().expect("set above");
@@ -375,6 +398,22 @@ impl MoveTracker {
         for t in row.tau {
             tr.m.max_torque = tr.m.max_torque.max(t.abs());
         }
+        for w in row.qd {
+            tr.m.max_joint_speed = tr.m.max_joint_speed.max(w.abs());
+        }
+        if (tip - target).length() < REST_RADIUS_M {
+            if let [Some(a), Some(b)] = tr.rest_tau {
+                let mut d = 0.0f64;
+                for i in 0..3 {
+                    d = d.max((row.tau[i] - 2.0 * b[i] + a[i]).abs());
+                }
+                tr.ripple_sq += d * d;
+                tr.ripple_n += 1;
+            }
+            tr.rest_tau = [tr.rest_tau[1], Some(row.tau)];
+        } else {
+            tr.rest_tau = [None; 2];
+        }
         tr.last_t = row.t;
         tr.last_tip = row.tip;
     }
@@ -391,5 +430,68 @@ impl MoveTracker {
     /// Moves closed so far.
     pub fn completed(&self) -> &[MoveMetrics] {
         &self.done
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn row(k: u32, mv: u32, x: f64, tau: [f64; 3], qd: [f64; 3]) -> LogRow {
+        LogRow {
+            t: k as f64 * 1e-3,
+            move_index: mv,
+            q: [0.0; 3],
+            qd,
+            tau,
+            tip: [x, 0.0, 0.0],
+            tip_vel: [0.0; 3],
+            target: [0.1, 0.0, 0.0],
+            damping: 600.0,
+            payload: 0.0,
+        }
+    }
+
+    /// Move 0 comes in smoothly and holds a constant torque at rest; move 1 (same target) rests
+    /// with joint 2 alternating ±a, the chatter's shape; move 2 never comes within 1 mm.
+    #[test]
+    fn tracker_reports_joint_speed_and_the_torque_ripple_at_rest_only() {
+        let mut tr = MoveTracker::new();
+        let mut k = 0;
+        for i in 0..100 {
+            let x = 0.1 * (1.0 - (-(i as f64) / 10.0).exp());
+            let w = if i == 20 { -3.5 } else { 1.0 };
+            tr.push(&row(
+                k,
+                0,
+                x,
+                [1.0, 2.0 + 1e-3 * i as f64, 3.0],
+                [0.0, w, 0.0],
+            ));
+            k += 1;
+        }
+        let a = 0.05;
+        for i in 0..50 {
+            let s = if i % 2 == 0 { a } else { -a };
+            tr.push(&row(k, 1, 0.1, [1.0, 2.0 + s, 3.0], [0.0; 3]));
+            k += 1;
+        }
+        for i in 0..50 {
+            let s = if i % 2 == 0 { a } else { -a };
+            tr.push(&row(k, 2, 0.05, [1.0 + s, 2.0, 3.0], [0.0; 3]));
+            k += 1;
+        }
+        let m = tr.finish();
+        assert_eq!(m.len(), 3);
+        assert_eq!(m[0].max_joint_speed, 3.5);
+        // Torque linear in k while resting: its second difference is 0 (to rounding).
+        assert!(m[0].rest_ripple < 1e-12, "{}", m[0].rest_ripple);
+        // ±a alternating: |τ(k+1) − 2τ(k) + τ(k−1)| = 4a on every row.
+        assert!(
+            (m[1].rest_ripple - 4.0 * a).abs() < 1e-12,
+            "{}",
+            m[1].rest_ripple
+        );
+        assert_eq!(m[2].rest_ripple, 0.0);
     }
 }

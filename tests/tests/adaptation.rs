@@ -86,6 +86,8 @@ fn pick_and_place_places_within_a_millimetre_with_noise() {
                     c < 0.01,
                     "move {i}: torque second difference {c} Nm at rest"
                 );
+                // The tracker's RMS over the rows within 1 mm says the same.
+                assert!(m[i].rest_ripple < 1e-3, "move {i}: {:?}", m[i]);
             }
         }
         // Move 3 is the place (1 kg): the goal, below 1 mm (2 mm with noise), no overshoot.
@@ -120,6 +122,13 @@ fn ten_pick_and_place_cycles_back_to_back_do_not_grow() {
         assert!(!m[i].lost, "move {i} lost: {:?}", m[i]);
         assert!(m[i].final_error < 1e-3, "move {i}: {:?}", m[i]);
         assert!(m[i].overshoot < 1e-4, "move {i}: {:?}", m[i]);
+        // The torque holds still at rest (`MoveMetrics::rest_ripple`): about 1e-7 Nm with the
+        // gain cap; without it the ten free reaches after a release rang at 0.1–0.23 Nm RMS.
+        assert!(
+            m[i].rest_ripple < 0.01,
+            "move {i} rings at rest: {:?}",
+            m[i]
+        );
     }
     // No growth: the last third of the run is no worse than the first third (plus 0.05 mm).
     let third = ends.len() / 3;

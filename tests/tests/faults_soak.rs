@@ -53,6 +53,8 @@ fn soak_60s_pick_and_place_passes_its_thresholds() {
         "cycles_completed",
         "place_error_mm",
         "final_error_mm",
+        "rest_ripple_nm",
+        "max_joint_speed",
         "misses",
         "lost_samples",
         "rss",
@@ -69,6 +71,9 @@ fn soak_60s_pick_and_place_passes_its_thresholds() {
         for k in [
             "place_error_mm",
             "pick_error_mm",
+            "pick_rest_ripple_nm",
+            "place_rest_ripple_nm",
+            "max_joint_speed",
             "misses",
             "lost",
             "rss_plant_kib",
@@ -76,6 +81,9 @@ fn soak_60s_pick_and_place_passes_its_thresholds() {
         ] {
             assert!(c[k].is_number(), "cycle record lacks {k}: {c}");
         }
+        // The arm moved, and never near the protective stop's 20 rad/s.
+        let w = c["max_joint_speed"].as_f64().unwrap();
+        assert!(w > 0.1 && w < 20.0, "peak joint speed {w} rad/s: {c}");
     }
     let lines = stdout.lines().filter(|l| l.starts_with("cycle ")).count();
     assert_eq!(lines, cycles.len(), "one line per cycle:\n{stdout}");

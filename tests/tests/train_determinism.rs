@@ -87,3 +87,67 @@ fn train_is_bit_for_bit_repeatable_across_thread_counts() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// `--save-rounds DIR` writes the model of every fit, and round K holds the bytes of a recipe of
+/// K rounds: one long run gives the study of the round count (docs/learning.md).
+#[test]
+fn save_rounds_writes_what_fewer_rounds_would() {
+    let (_, controller, _) = common::bins();
+    let dir = std::env::temp_dir().join(format!("reach-train-rounds-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let run = |rounds: &str, name: &str, extra: &[&str]| {
+        let out = dir.join(name);
+        let st = Command::new(&controller)
+            .args([
+                "train",
+                "--quiet",
+                "--validate",
+                "0",
+                "--samples",
+                "4000",
+                "--stride",
+                "5",
+                "--train-size",
+                "600",
+                "--dagger-rounds",
+                rounds,
+                "--dagger-moves",
+                "6",
+                "--dagger-long",
+                "2",
+                "--dagger-payload",
+                "2",
+                "--seed",
+                "3",
+            ])
+            .args(extra)
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .expect("running reach-controller train");
+        assert!(
+            st.status.success(),
+            "{}",
+            String::from_utf8_lossy(&st.stderr)
+        );
+        std::fs::read(out).unwrap()
+    };
+    let saved = dir.join("rounds");
+    let two = run(
+        "2",
+        "two.safetensors",
+        &["--save-rounds", saved.to_str().unwrap()],
+    );
+    let round = |k: usize| std::fs::read(saved.join(format!("round-{k}.safetensors"))).unwrap();
+    assert!(round(2) == two, "round 2 differs from the run's model");
+    assert!(
+        round(1) == run("1", "one.safetensors", &[]),
+        "round 1 differs from a 1-round run"
+    );
+    assert!(
+        round(0) == run("0", "zero.safetensors", &[]),
+        "round 0 differs from the base fit"
+    );
+    assert!(round(0) != round(1) && round(1) != two);
+    let _ = std::fs::remove_dir_all(&dir);
+}

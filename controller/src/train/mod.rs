@@ -99,6 +99,11 @@ pub struct TrainArgs {
     /// Hide the progress bar.
     #[arg(long)]
     pub quiet: bool,
+    /// Also write the model of every fit to DIR/round-K.safetensors (K = the DAgger rounds
+    /// behind it, 0 = the base fit): the bytes `train --dagger-rounds K` would write, so one run
+    /// gives a study of the round count.
+    #[arg(long, value_name = "DIR")]
+    pub save_rounds: Option<std::path::PathBuf>,
     /// Overrides of the recipe, for studies (see docs/learning.md).
     #[command(flatten)]
     pub over: Overrides,
@@ -480,8 +485,14 @@ pub fn fit_main(a: FitArgs) -> ExitCode {
     ExitCode::SUCCESS
 }
 
-/// Runs a whole recipe; returns the model.
-pub fn run_recipe(rc: &RecipeConfig, progress: bool) -> Model {
+/// Runs a whole recipe; returns the model. `on_fit(k, model)` sees the model of every fit, k
+/// DAgger rounds in (the last one is the model returned); its metadata records `dagger_rounds =
+/// k`, as a recipe of k rounds would.
+pub fn run_recipe(
+    rc: &RecipeConfig,
+    progress: bool,
+    on_fit: &mut dyn FnMut(usize, &Model),
+) -> Model {
     let mut generation = rc.generation;
     generation.progress = progress;
     let t = std::time::Instant::now();
@@ -543,7 +554,13 @@ pub fn run_recipe(rc: &RecipeConfig, progress: bool) -> Model {
     }
     let mut first = base.clone();
     first.extend(&start_rows(rc.fit.seed + 900));
-    let mut f = fit_and_report(&first, &hold, &fit_cfg, meta.clone());
+    let with_rounds = |k: usize| {
+        let mut m = meta.clone();
+        m.insert("dagger_rounds".into(), k.to_string());
+        m
+    };
+    let mut f = fit_and_report(&first, &hold, &fit_cfg, with_rounds(0));
+    on_fit(0, &f.model);
     // DAgger: aggregate every round's visited states (labelled by the teacher); each refit draws
     // a third of the train set from the base data (start rows included) and two thirds from the
     // aggregate.
@@ -585,7 +602,8 @@ pub fn run_recipe(rc: &RecipeConfig, progress: bool) -> Model {
             new.len()
         );
         train.extend(&new);
-        f = fit_and_report(&train, &hold, &fit_cfg, meta.clone());
+        f = fit_and_report(&train, &hold, &fit_cfg, with_rounds(round + 1));
+        on_fit(round + 1, &f.model);
     }
     f.model
 }
@@ -649,12 +667,32 @@ pub fn train_main(a: TrainArgs) -> ExitCode {
         Ok(t) => rc.fit.epsilon_nm = t.or(rc.fit.epsilon_nm),
         Err(e) => return e,
     }
+    let recipe_name = format!("{:?}", a.recipe).to_lowercase();
+    if let Some(dir) = &a.save_rounds
+        && let Err(e) = std::fs::create_dir_all(dir)
+    {
+        return fail(format!(
+            "cannot create --save-rounds {}: {e}",
+            dir.display()
+        ));
+    }
     eprintln!("recipe: {rc:?}");
-    let model = run_recipe(&rc, !a.quiet);
-    let mut model = model;
-    model
-        .metadata
-        .insert("recipe".into(), format!("{:?}", a.recipe).to_lowercase());
+    let mut save_err = None;
+    let mut on_fit = |k: usize, m: &Model| {
+        let Some(dir) = &a.save_rounds else { return };
+        let mut m = m.clone();
+        m.metadata.insert("recipe".into(), recipe_name.clone());
+        let p = dir.join(format!("round-{k}.safetensors"));
+        match m.save(&p) {
+            Ok(()) => eprintln!("round {k}: model written to {}", p.display()),
+            Err(e) => {
+                eprintln!("error: {e}");
+                save_err.get_or_insert(e.to_string());
+            }
+        }
+    };
+    let mut model = run_recipe(&rc, !a.quiet, &mut on_fit);
+    model.metadata.insert("recipe".into(), recipe_name);
     if let Err(e) = model.save(&a.out) {
         return fail(e);
     }
@@ -663,6 +701,10 @@ pub fn train_main(a: TrainArgs) -> ExitCode {
         a.out.display(),
         model.params.weights.len() / 3
     );
+    // A round file that could not be written fails the run, after the model itself is saved.
+    if let Some(e) = save_err {
+        return fail(format!("--save-rounds: {e}"));
+    }
     if a.validate > 0 {
         let moves = validate::random_moves(2024, a.validate, 0.0, 15.0);
         let (rows, s) = validate::compare(&model.network(), &moves);
