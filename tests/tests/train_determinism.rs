@@ -1,8 +1,8 @@
 //! `reach-controller train` gives the same model file, byte for byte, for a seed, whatever the
 //! thread count (a small recipe; the shipped model is rebuilt by the same code path), also with
 //! the start pool of `--starts`, the per-row tubes of `--epsilon-end` and the fixed output
-//! normalisation of `--output-scale base`, the per-joint tubes of `--epsilon-nm` and the DAgger
-//! moves' EBP rate of `--dagger-eta`.
+//! normalisation of `--output-scale base`, the per-joint tubes of `--epsilon-nm`, the DAgger
+//! moves' EBP rate of `--dagger-eta` and the release moves of `--dagger-release`.
 
 #[path = "faults_common.rs"]
 mod common;
@@ -78,6 +78,14 @@ fn train_is_bit_for_bit_repeatable_across_thread_counts() {
         );
         assert!(one != a, "{flag} changed nothing");
     }
+    // The loaded DAgger moves going on with a release (`--dagger-release`, a switch).
+    let one = run("1", "one.safetensors", &["--dagger-release"]);
+    let two = run("2", "two.safetensors", &["--dagger-release"]);
+    assert!(
+        one == two,
+        "with --dagger-release the model differs between 1 and 2 threads"
+    );
+    assert!(one != a, "--dagger-release changed nothing");
     // The recipe's own DAgger rate given as a flag writes the default's bytes (the shipped model
     // was written that way before 6e-5 became the recipe's rate).
     let same = run("2", "same.safetensors", &["--dagger-eta", "6e-5"]);

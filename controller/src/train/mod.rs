@@ -160,6 +160,10 @@ pub struct Overrides {
     /// EBP rate on weights and bias of the loaded, adapting DAgger moves.
     #[arg(long)]
     pub dagger_eta: Option<f64>,
+    /// Each loaded DAgger move goes on with a release: a free reach to a random target with the
+    /// payload dropped while the network is still adapted to it.
+    #[arg(long)]
+    pub dagger_release: bool,
     /// Train rows per fit drawn from the first 0.2 s of moves from rest (0 = none).
     #[arg(long)]
     pub starts: Option<usize>,
@@ -204,6 +208,7 @@ impl Overrides {
         rc.dagger_payload = self.dagger_payload.unwrap_or(rc.dagger_payload);
         rc.dagger_max_speed = self.dagger_max_speed.unwrap_or(rc.dagger_max_speed);
         rc.dagger_eta = self.dagger_eta.unwrap_or(rc.dagger_eta);
+        rc.dagger_release |= self.dagger_release;
         rc.starts = self.starts.unwrap_or(rc.starts);
         rc.output_scale = self.output_scale.unwrap_or(rc.output_scale);
     }
@@ -245,6 +250,8 @@ pub struct RecipeConfig {
     pub dagger_max_speed: f64,
     /// EBP rate on weights and bias of the loaded DAgger moves.
     pub dagger_eta: f64,
+    /// Each loaded DAgger move goes on with a release (a free reach with the payload dropped).
+    pub dagger_release: bool,
     /// Train rows per fit drawn from the first [`START_WINDOW_S`] of moves from rest (see
     /// [`start_pool_config`]); 0 = none.
     pub starts: usize,
@@ -295,6 +302,7 @@ pub fn recipe(r: Recipe, seed: u64) -> RecipeConfig {
             dagger_payload: 0,
             dagger_max_speed: 10.0,
             dagger_eta: validate::DAGGER_ETA,
+            dagger_release: false,
             starts: 0,
             output_scale: OutputScale::Train,
         },
@@ -328,6 +336,7 @@ pub fn recipe(r: Recipe, seed: u64) -> RecipeConfig {
             dagger_payload: 200,
             dagger_max_speed: 20.0,
             dagger_eta: validate::DAGGER_ETA,
+            dagger_release: false,
             // `--starts 2000` (variant K) fits the first 0.2 s of moves better but lost more
             // arms frozen on fresh seeded moves (docs/learning.md), so it stays off.
             starts: 0,
@@ -537,6 +546,9 @@ pub fn run_recipe(
     if rc.dagger_payload > 0 && rc.dagger_eta != validate::DAGGER_ETA_UNRECORDED {
         meta.insert("dagger_eta".into(), rc.dagger_eta.to_string());
     }
+    if rc.dagger_payload > 0 && rc.dagger_release {
+        meta.insert("dagger_release".into(), "true".into());
+    }
     if starts > 0 {
         meta.insert("recipe_starts".into(), starts.to_string());
         meta.insert("recipe_start_window_s".into(), START_WINDOW_S.to_string());
@@ -577,6 +589,7 @@ pub fn run_recipe(
                 stride: rc.dagger_stride,
                 max_speed: rc.dagger_max_speed,
                 eta: rc.dagger_eta,
+                release: rc.dagger_release,
             },
         );
         agg.extend(&extra);

@@ -169,6 +169,10 @@ pub struct DaggerRound {
     pub max_speed: f64,
     /// EBP rate on weights and bias of the loaded moves ([`DAGGER_ETA`] in the shipped recipe).
     pub eta: f64,
+    /// Each loaded move goes on with a release: a second move to a random target with the payload
+    /// dropped, the network still adapted to the load (the free reach after a place in
+    /// pick-and-place, where the service's network met states no fresh move visits).
+    pub release: bool,
 }
 
 /// The EBP rate on weights and bias of the loaded DAgger moves in the shipped recipe: the
@@ -214,6 +218,20 @@ pub fn dagger_round(net: &RbfNetwork, seed: u64, r: &DaggerRound) -> Dataset {
         for sc in &mut loaded {
             sc.adapt = true;
             sc.moves[0].payload_kg = 2.0 * rng.random::<f64>();
+        }
+        if r.release {
+            let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x2e_1ea5e);
+            for sc in &mut loaded {
+                let (target, c) = random_move(&mut rng);
+                let timeout_s = sc.moves[0].timeout_s;
+                sc.moves.push(Move {
+                    target: target.to_array(),
+                    damping: c,
+                    payload_kg: 0.0,
+                    switch_within_m: 0.0,
+                    timeout_s,
+                });
+            }
         }
         scenarios.extend(loaded);
     }
