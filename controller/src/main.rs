@@ -110,9 +110,10 @@ pub struct AdaptArgs {
     /// Normalised LMS for the weights: divide --eta by DELTA + Σφ² (see docs/adaptation.md).
     #[arg(long)]
     pub ebp_nlms: Option<f64>,
-    /// Cap on the weight step's loop gain η·Σφ² (inf = no cap; see docs/adaptation.md).
-    #[arg(long, default_value_t = reach_shared::control::AdaptConfig::default().rates.max_gain)]
-    pub ebp_max_gain: f64,
+    /// Cap on the weight step's loop gain η·Σφ²: one value for every joint or three (joints 1,
+    /// 2, 3), inf = no cap (default: `control::MAX_GAIN`; see docs/adaptation.md).
+    #[arg(long, value_delimiter = ',', value_name = "G[,G2,G3]")]
+    pub ebp_max_gain: Option<Vec<f64>>,
 }
 
 impl AdaptArgs {
@@ -147,7 +148,20 @@ impl AdaptArgs {
         {
             return Err(format!("--ebp-nlms {d} must be a finite number > 0"));
         }
-        bound("--ebp-max-gain", self.ebp_max_gain, "no cap")?;
+        let max_gain = match self.ebp_max_gain.as_deref() {
+            None => reach_shared::control::MAX_GAIN,
+            Some(&[g]) => [g; 3],
+            Some(&[a, b, c]) => [a, b, c],
+            Some(v) => {
+                return Err(format!(
+                    "--ebp-max-gain takes one value or three (joints 1, 2, 3), not {}",
+                    v.len()
+                ));
+            }
+        };
+        for g in max_gain {
+            bound("--ebp-max-gain", g, "no cap")?;
+        }
         let mut c = reach_shared::control::AdaptConfig::default();
         c.rates.weights = self.eta;
         c.rates.bias = self.eta_bias.unwrap_or(self.eta);
@@ -155,7 +169,7 @@ impl AdaptArgs {
         c.rates.centers = self.eta_centers;
         c.rates.gamma = self.eta_gamma;
         c.rates.max_error = self.ebp_max_error;
-        c.rates.max_gain = self.ebp_max_gain;
+        c.rates.max_gain = max_gain;
         Ok(c)
     }
 }
@@ -205,6 +219,15 @@ mod tests {
         assert!(err(&["--ebp-nlms=-5"]).starts_with("--ebp-nlms "));
         assert!(err(&["--ebp-max-gain=0"]).starts_with("--ebp-max-gain "));
         assert!(err(&["--ebp-max-gain=nan"]).starts_with("--ebp-max-gain "));
+        assert!(err(&["--ebp-max-gain=0.2,inf,-1"]).starts_with("--ebp-max-gain "));
+        assert!(err(&["--ebp-max-gain=0.2,0.3"]).contains("one value or three"));
+        let gain = |args: &[&str]| parse(args).config().unwrap().rates.max_gain;
+        assert_eq!(gain(&[]), reach_shared::control::MAX_GAIN);
+        assert_eq!(gain(&["--ebp-max-gain", "0.3"]), [0.3; 3]);
+        assert_eq!(
+            gain(&["--ebp-max-gain", "0.2,inf,inf"]),
+            [0.2, f64::INFINITY, f64::INFINITY]
+        );
         let inf = parse(&["--ebp-max-error", "inf", "--eta", "0"]);
         assert!(inf.config().is_ok(), "no clamp, and a frozen network");
     }

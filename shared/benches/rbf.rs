@@ -141,7 +141,7 @@ fn shipped(c: &mut Criterion) {
     });
     // The same step without the gain cap (`EbpRates::max_gain`): what the Σφ² pass costs.
     let uncapped = EbpRates {
-        max_gain: f64::INFINITY,
+        max_gain: [f64::INFINITY; 3],
         ..rates
     };
     g.bench_with_input(

@@ -67,8 +67,12 @@ pub struct AdaptConfig {
 /// gain 0.36–0.46 at rest on a target (Σφ² ≈ 6000–7600), where the loop through the measured
 /// acceleration rang at 200 Hz on joint 1 in 10 of the 50 moves of `pick-and-place-10`; it
 /// stopped at a cap of 0.3 and rang again at 0.4. 0.2 leaves a margin; mid-move, where Σφ² is
-/// small, the cap does not bind.
-pub const MAX_GAIN: f64 = 0.2;
+/// small, the cap does not bind. Per joint (session 16): only the yaw joint rang; capping joints
+/// 2 and 3 at 0.2 too slowed learning a payload (seed-7 adaptive path median 4.94 / 10.73 mm at
+/// 1 / 2 kg against 3.14 / 8.41 uncapped), and 0.3 there gives 3.48 / 8.81 mm with no chatter on
+/// the soak plans, at 1.5× the torque jitter at rest under 0.05 m/s² sensor noise of 0.2 (0.069
+/// against 0.045 Nm; uncapped 0.11).
+pub const MAX_GAIN: [f64; 3] = [0.2, 0.3, 0.3];
 
 impl Default for AdaptConfig {
     fn default() -> Self {

@@ -215,8 +215,8 @@ mod kernel {
         pub e: [f64; OUT],
         /// η_c · 2γ
         pub wc: f64,
-        /// η_w
-        pub we: f64,
+        /// η_w of each output (the gain cap of [`super::EbpRates::max_gain`] applied per joint)
+        pub we: [f64; OUT],
         pub lim: f64,
         /// Centers and γ are fixed (their rates are 0): only the weights move, and the γ
         /// gradient is not needed. The same bits as the full update, at a third of the work.
@@ -258,7 +258,7 @@ mod kernel {
             }
         }
         for o in 0..OUT {
-            let wee = st.we * st.e[o];
+            let wee = st.we[o] * st.e[o];
             let wo = &mut w[o][i0..i0 + W];
             for l in 0..W {
                 wo[l] += (wee * phi[l]).clamp(-lim, lim);
@@ -287,7 +287,7 @@ mod kernel {
         let mut w: [&mut [f64]; OUT] = core::array::from_fn(|_| ws.next().expect("OUT rows"));
         if st.weights_only {
             for (o, wo) in w.iter_mut().enumerate() {
-                let wee = st.we * st.e[o];
+                let wee = st.we[o] * st.e[o];
                 for (wi, &p) in wo.iter_mut().zip(&phi[..n]) {
                     *wi += (wee * p).clamp(-st.lim, st.lim);
                 }
@@ -446,8 +446,9 @@ pub struct EbpRates {
     /// by the rate × Σφ² × e, and the torque it changes comes back two samples later through
     /// the measured acceleration (input reassignment): at rest on the target, where Σφ² is in
     /// the thousands, too large a gain makes that loop ring at a fifth of the sample rate
-    /// (docs/adaptation.md, "Chatter at rest").
-    pub max_gain: f64,
+    /// (docs/adaptation.md, "Chatter at rest"). One cap per output (joint): the loop's plant
+    /// factor is each joint's, and the yaw joint, with the least inertia, is the one that rang.
+    pub max_gain: [f64; OUT],
 }
 
 impl EbpRates {
@@ -461,7 +462,7 @@ impl EbpRates {
             max_step: 0.05,
             max_error: f64::INFINITY,
             nlms_delta: None,
-            max_gain: f64::INFINITY,
+            max_gain: [f64::INFINITY; OUT],
         }
     }
 }
@@ -693,23 +694,22 @@ impl RbfNetwork {
         Ok((e, e.map(|v| v.clamp(-me, me))))
     }
 
-    /// The weight rate of this step: `rates.weights`, divided by δ + Σφ² under NLMS, and cut to
-    /// `rates.max_gain / Σφ²` where it would move the output by more than that (φ of the forward
-    /// pass just run). Σφ² costs one more pass over the centers, and only when it is needed.
-    fn weight_rate(&self, rates: &EbpRates) -> f64 {
-        if rates.nlms_delta.is_none() && !rates.max_gain.is_finite() {
-            return rates.weights;
+    /// The weight rate of this step per output: `rates.weights`, divided by δ + Σφ² under NLMS,
+    /// and cut to `rates.max_gain[o] / Σφ²` where it would move output o by more than that (φ of
+    /// the forward pass just run). Σφ² costs one more pass over the centers, and only when it
+    /// is needed.
+    fn weight_rate(&self, rates: &EbpRates) -> [f64; OUT] {
+        if rates.nlms_delta.is_none() && rates.max_gain.iter().all(|g| !g.is_finite()) {
+            return [rates.weights; OUT];
         }
         let s2 = self.sum_phi_squared();
         let w = match rates.nlms_delta {
             None => rates.weights,
             Some(delta) => rates.weights / (delta + s2),
         };
-        if w * s2 > rates.max_gain {
-            rates.max_gain / s2
-        } else {
-            w
-        }
+        rates
+            .max_gain
+            .map(|cap| if w * s2 > cap { cap / s2 } else { w })
     }
 
     /// Σᵢ φᵢ² of the forward pass just run. Four partial sums keep it vectorisable without
@@ -806,9 +806,9 @@ impl RbfNetwork {
                         *c += (step_c * (xd - *c)).clamp(-lim, lim);
                     }
                 }
-                w0[i] += (we * e[0] * phi[i]).clamp(-lim, lim);
-                w1[i] += (we * e[1] * phi[i]).clamp(-lim, lim);
-                w2[i] += (we * e[2] * phi[i]).clamp(-lim, lim);
+                w0[i] += (we[0] * e[0] * phi[i]).clamp(-lim, lim);
+                w1[i] += (we[1] * e[1] * phi[i]).clamp(-lim, lim);
+                w2[i] += (we[2] * e[2] * phi[i]).clamp(-lim, lim);
             }
         }
         self.ebp_bias_gamma(&e, gamma_grad, rates);
@@ -1004,7 +1004,7 @@ mod tests {
             rates.max_step = f64::INFINITY;
             let mut plain = net(n, 11);
             let mut a = net(n, 11);
-            rates.max_gain = cap;
+            rates.max_gain = [cap; OUT];
             let x = [x0; DIM];
             let before = a.forward_normalised(&x);
             let s2 = a.sum_phi_squared();
@@ -1015,11 +1015,54 @@ mod tests {
             if capped {
                 assert!((closed - cap).abs() <= 1e-9, "closed {closed}, cap {cap}");
             } else {
-                rates.max_gain = f64::INFINITY;
+                rates.max_gain = [f64::INFINITY; OUT];
                 plain.ebp_step(&x, &y, &rates).unwrap();
                 assert_eq!(a.params(), plain.params());
                 assert!((closed - eta * s2).abs() <= 1e-9, "closed {closed}");
             }
+        }
+    }
+
+    #[test]
+    fn gain_cap_is_per_joint() {
+        // A cap on output 0 only: output 0 closes the cap's share of its error, outputs 1 and 2
+        // the plain η·Σφ², and their weights move exactly as with no cap at all.
+        let (eta, cap) = (1e-2, 0.2);
+        let mut rates = EbpRates::uniform(eta);
+        (rates.bias, rates.centers, rates.gamma) = (0.0, 0.0, 0.0);
+        rates.max_step = f64::INFINITY;
+        let (mut a, mut plain) = (net(1000, 11), net(1000, 11));
+        let x = [0.0; DIM];
+        let before = a.forward_normalised(&x);
+        let s2 = a.sum_phi_squared();
+        assert!(eta * s2 > cap, "Σφ² {s2}");
+        let y = before.map(|v| v + 0.05);
+        rates.max_gain = [cap, f64::INFINITY, f64::INFINITY];
+        a.ebp_step(&x, &y, &rates).unwrap();
+        rates.max_gain = [f64::INFINITY; OUT];
+        plain.ebp_step(&x, &y, &rates).unwrap();
+        let after = a.forward_normalised(&x);
+        let closed = |o: usize| (after[o] - before[o]) / 0.05;
+        assert!(
+            (closed(0) - cap).abs() <= 1e-9,
+            "joint 1 closed {}",
+            closed(0)
+        );
+        for o in 1..OUT {
+            assert!(
+                (closed(o) - eta * s2).abs() <= 1e-9,
+                "joint {} closed {}",
+                o + 1,
+                closed(o)
+            );
+        }
+        // [N, 3] row-major: output o is every third weight from o on.
+        let (wa, wp) = (a.params().weights, plain.params().weights);
+        let col =
+            |w: &[f64], o: usize| -> Vec<f64> { w.iter().skip(o).step_by(OUT).copied().collect() };
+        assert_ne!(col(&wa, 0), col(&wp, 0));
+        for o in 1..OUT {
+            assert_eq!(col(&wa, o), col(&wp, o), "joint {}", o + 1);
         }
     }
 }

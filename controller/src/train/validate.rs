@@ -198,7 +198,7 @@ pub fn dagger_adapt(eta: f64) -> AdaptConfig {
             max_error: 0.1,
             nlms_delta: None,
             // No cap: the recipe's DAgger moves adapt as they did when the models were trained.
-            max_gain: f64::INFINITY,
+            max_gain: [f64::INFINITY; 3],
         },
         reset_error: 50.0,
         skip_saturated: true,
