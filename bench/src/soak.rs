@@ -92,7 +92,7 @@ pub struct SoakArgs {
 
     /// Threshold on the torque ripple at rest of every pick and place move (RMS of the
     /// torque's second difference while the tip is within 1 mm of the target; `MoveMetrics::
-    /// rest_ripple`), Nm. A still torque at rest is about 1e-5 Nm on the daemons at 1 kHz; the
+    /// rest_ripple`), Nm. A still torque at rest is 2e-8 to 6e-6 Nm on the daemons at 1 kHz; the
     /// EBP chatter of docs/adaptation.md ("Chatter at rest") was 0.1–0.2 Nm.
     #[arg(long, value_name = "NM", default_value_t = 0.01)]
     pub max_rest_ripple_nm: f64,
