@@ -273,7 +273,8 @@ pub struct MoveMetrics {
     /// Torque ripple at rest, Nm: the RMS over the rows where the tip is within
     /// [`REST_RADIUS_M`] of the target of max_i |τ_i(k+1) − 2τ_i(k) + τ_i(k−1)| (three such rows
     /// in a row); 0 when the move never rests there (a waypoint). A smooth settle at 1 kHz gives
-    /// about 1e-5 Nm; the EBP chatter of docs/adaptation.md gave 0.1–0.2 Nm.
+    /// about 1e-7 Nm in-process (up to 6e-6 on the daemons); the EBP chatter of docs/adaptation.md
+    /// gave 0.1–0.2 Nm.
     pub rest_ripple: f64,
     /// The controller lost the arm during this move: the plant's protective stop braked it (see
     /// `hold`), and the figures include the recovery. Only the in-process simulation knows it
