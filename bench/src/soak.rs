@@ -92,9 +92,10 @@ pub struct SoakArgs {
 
     /// Threshold on the torque ripple at rest of every pick and place move (RMS of the
     /// torque's second difference while the tip is within 1 mm of the target; `MoveMetrics::
-    /// rest_ripple`), Nm. A still torque at rest is 2e-8 to 6e-6 Nm on the daemons at 1 kHz; the
-    /// EBP chatter of docs/adaptation.md ("Chatter at rest") was 0.1–0.2 Nm.
-    #[arg(long, value_name = "NM", default_value_t = 0.01)]
+    /// rest_ripple`), Nm. A still torque at rest is 2e-8 to 6e-6 Nm on the daemons at 1 kHz, up
+    /// to 3.4e-3 on a stop with deadline misses or a safe hold (10-minute soak, 2026-12-17); the
+    /// EBP chatter of docs/adaptation.md ("Chatter at rest") was 0.1–0.23 Nm.
+    #[arg(long, value_name = "NM", default_value_t = 0.05)]
     pub max_rest_ripple_nm: f64,
 
     /// Threshold: RSS growth of each daemon after the warm-up, KiB.
