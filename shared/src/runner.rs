@@ -373,13 +373,14 @@ impl MoveTracker {
         let target = DVec3::from_array(tr.m.target);
         let tip = DVec3::from_array(row.tip);
         let d0 = tr.m.distance;
+        let to_target = (tip - target).length();
         if d0 > 1e-9 {
             let u = (target - start) / d0;
             let s = (tip - start).dot(u);
             tr.m.overshoot = tr.m.overshoot.max(s - d0);
             let perp = ((tip - start) - s * u).length();
             tr.m.path_deviation = tr.m.path_deviation.max(perp);
-            let frac = 1.0 - (tip - target).length() / d0;
+            let frac = 1.0 - to_target / d0;
             // First crossings, interpolated linearly between samples.
             let cross = |lvl: f64, a: f64, b: f64, ta: f64, tb: f64| -> f64 {
                 if b == a {
@@ -402,7 +403,7 @@ impl MoveTracker {
         for w in row.qd {
             tr.m.max_joint_speed = tr.m.max_joint_speed.max(w.abs());
         }
-        if (tip - target).length() < REST_RADIUS_M {
+        if to_target < REST_RADIUS_M {
             if let [Some(a), Some(b)] = tr.rest_tau {
                 let mut d = 0.0f64;
                 for i in 0..3 {

@@ -7,7 +7,59 @@
 #[path = "faults_common.rs"]
 mod common;
 
+use std::path::Path;
 use std::process::Command;
+
+/// `train` on a small recipe (`rounds` DAgger rounds, `extra` flags) into `out`; returns the
+/// model file's bytes. `threads` sets `RAYON_NUM_THREADS` (None: the default).
+fn train_small(
+    controller: &Path,
+    out: &Path,
+    threads: Option<&str>,
+    rounds: &str,
+    extra: &[&str],
+) -> Vec<u8> {
+    let mut cmd = Command::new(controller);
+    if let Some(t) = threads {
+        cmd.env("RAYON_NUM_THREADS", t);
+    }
+    let st = cmd
+        .args([
+            "train",
+            "--quiet",
+            "--validate",
+            "0",
+            "--samples",
+            "4000",
+            "--stride",
+            "5",
+            "--train-size",
+            "600",
+            "--dagger-rounds",
+            rounds,
+            "--dagger-moves",
+            "6",
+            "--dagger-long",
+            "2",
+            // The recipe's 200 loaded, adapting moves per round were most of this test's
+            // time; two keep that path in the check.
+            "--dagger-payload",
+            "2",
+            "--seed",
+            "3",
+        ])
+        .args(extra)
+        .arg("--out")
+        .arg(out)
+        .output()
+        .expect("running reach-controller train");
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    std::fs::read(out).unwrap()
+}
 
 #[test]
 fn train_is_bit_for_bit_repeatable_across_thread_counts() {
@@ -15,44 +67,7 @@ fn train_is_bit_for_bit_repeatable_across_thread_counts() {
     let dir = std::env::temp_dir().join(format!("reach-train-det-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let run = |threads: &str, name: &str, extra: &[&str]| {
-        let out = dir.join(name);
-        let st = Command::new(&controller)
-            .env("RAYON_NUM_THREADS", threads)
-            .args([
-                "train",
-                "--quiet",
-                "--validate",
-                "0",
-                "--samples",
-                "4000",
-                "--stride",
-                "5",
-                "--train-size",
-                "600",
-                "--dagger-rounds",
-                "1",
-                "--dagger-moves",
-                "6",
-                "--dagger-long",
-                "2",
-                // The recipe's 200 loaded, adapting moves per round were most of this test's
-                // time; two keep that path in the check.
-                "--dagger-payload",
-                "2",
-                "--seed",
-                "3",
-            ])
-            .args(extra)
-            .arg("--out")
-            .arg(&out)
-            .output()
-            .expect("running reach-controller train");
-        assert!(
-            st.status.success(),
-            "{}",
-            String::from_utf8_lossy(&st.stderr)
-        );
-        std::fs::read(out).unwrap()
+        train_small(&controller, &dir.join(name), Some(threads), "1", extra)
     };
     let a = run("1", "a.safetensors", &[]);
     let b = run("2", "b.safetensors", &[]);
@@ -104,41 +119,7 @@ fn save_rounds_writes_what_fewer_rounds_would() {
     let dir = std::env::temp_dir().join(format!("reach-train-rounds-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let run = |rounds: &str, name: &str, extra: &[&str]| {
-        let out = dir.join(name);
-        let st = Command::new(&controller)
-            .args([
-                "train",
-                "--quiet",
-                "--validate",
-                "0",
-                "--samples",
-                "4000",
-                "--stride",
-                "5",
-                "--train-size",
-                "600",
-                "--dagger-rounds",
-                rounds,
-                "--dagger-moves",
-                "6",
-                "--dagger-long",
-                "2",
-                "--dagger-payload",
-                "2",
-                "--seed",
-                "3",
-            ])
-            .args(extra)
-            .arg("--out")
-            .arg(&out)
-            .output()
-            .expect("running reach-controller train");
-        assert!(
-            st.status.success(),
-            "{}",
-            String::from_utf8_lossy(&st.stderr)
-        );
-        std::fs::read(out).unwrap()
+        train_small(&controller, &dir.join(name), None, rounds, extra)
     };
     let saved = dir.join("rounds");
     let two = run(

@@ -531,7 +531,7 @@ pub fn run_recipe(
     let mut meta = HashMap::new();
     meta.insert("recipe_samples".into(), generation.samples.to_string());
     meta.insert("recipe_stride".into(), generation.stride.to_string());
-    meta.insert("dagger_rounds".into(), rc.dagger_rounds.to_string());
+    // `dagger_rounds` is set per fit (`with_rounds` below).
     meta.insert("dagger_moves".into(), rc.dagger_moves.to_string());
     if rc.dagger_long > 0 {
         meta.insert("dagger_long".into(), rc.dagger_long.to_string());
