@@ -2,7 +2,8 @@
 //! thread count (a small recipe; the shipped model is rebuilt by the same code path), also with
 //! the start pool of `--starts`, the per-row tubes of `--epsilon-end` and the fixed output
 //! normalisation of `--output-scale base`, the per-joint tubes of `--epsilon-nm`, the DAgger
-//! moves' EBP rate of `--dagger-eta` and the release moves of `--dagger-release`.
+//! moves' EBP rate of `--dagger-eta`, the axis moves of `--dagger-axis` and the release moves of
+//! `--dagger-release`.
 
 #[path = "faults_common.rs"]
 mod common;
@@ -84,6 +85,8 @@ fn train_is_bit_for_bit_repeatable_across_thread_counts() {
         // The loaded DAgger moves adapting at the rate of the models up to R8 instead of the
         // recipe's (the service's) rate.
         ("--dagger-eta", "1.25e-4"),
+        // Long moves from rest near the yaw axis.
+        ("--dagger-axis", "2"),
     ] {
         let one = run("1", "one.safetensors", &[flag, value]);
         let two = run("2", "two.safetensors", &[flag, value]);

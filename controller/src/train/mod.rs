@@ -151,6 +151,10 @@ pub struct Overrides {
     /// Extra DAgger moves per round longer than 0.8 m.
     #[arg(long)]
     pub dagger_long: Option<usize>,
+    /// Extra DAgger moves per round longer than 0.8 m that start near the yaw axis (within
+    /// 0.3 m of it, at least 0.4 m above or below the shoulder).
+    #[arg(long)]
+    pub dagger_axis: Option<usize>,
     /// Extra DAgger moves per round with a random payload (0–2 kg), the network adapting.
     #[arg(long)]
     pub dagger_payload: Option<usize>,
@@ -205,6 +209,7 @@ impl Overrides {
         rc.dagger_moves = self.dagger_moves.unwrap_or(rc.dagger_moves);
         rc.dagger_stride = self.dagger_stride.unwrap_or(rc.dagger_stride);
         rc.dagger_long = self.dagger_long.unwrap_or(rc.dagger_long);
+        rc.dagger_axis = self.dagger_axis.unwrap_or(rc.dagger_axis);
         rc.dagger_payload = self.dagger_payload.unwrap_or(rc.dagger_payload);
         rc.dagger_max_speed = self.dagger_max_speed.unwrap_or(rc.dagger_max_speed);
         rc.dagger_eta = self.dagger_eta.unwrap_or(rc.dagger_eta);
@@ -244,6 +249,8 @@ pub struct RecipeConfig {
     pub dagger_stride: usize,
     /// Extra long moves (> 0.8 m) per DAgger round.
     pub dagger_long: usize,
+    /// Extra long moves per DAgger round from rest near the yaw axis.
+    pub dagger_axis: usize,
     /// Extra moves per DAgger round with a random payload, adapting.
     pub dagger_payload: usize,
     /// Joint speed (rad/s) that ends a DAgger episode.
@@ -299,6 +306,7 @@ pub fn recipe(r: Recipe, seed: u64) -> RecipeConfig {
             dagger_moves: 0,
             dagger_stride: 1,
             dagger_long: 0,
+            dagger_axis: 0,
             dagger_payload: 0,
             dagger_max_speed: 10.0,
             dagger_eta: validate::DAGGER_ETA,
@@ -333,6 +341,7 @@ pub fn recipe(r: Recipe, seed: u64) -> RecipeConfig {
             dagger_moves: 600,
             dagger_stride: 20,
             dagger_long: 200,
+            dagger_axis: 0,
             dagger_payload: 200,
             dagger_max_speed: 20.0,
             dagger_eta: validate::DAGGER_ETA,
@@ -536,6 +545,9 @@ pub fn run_recipe(
     if rc.dagger_long > 0 {
         meta.insert("dagger_long".into(), rc.dagger_long.to_string());
     }
+    if rc.dagger_axis > 0 {
+        meta.insert("dagger_axis".into(), rc.dagger_axis.to_string());
+    }
     if rc.dagger_payload > 0 {
         meta.insert("dagger_payload".into(), rc.dagger_payload.to_string());
     }
@@ -585,6 +597,7 @@ pub fn run_recipe(
             &validate::DaggerRound {
                 moves: rc.dagger_moves,
                 long: rc.dagger_long,
+                axis: rc.dagger_axis,
                 payload: rc.dagger_payload,
                 stride: rc.dagger_stride,
                 max_speed: rc.dagger_max_speed,

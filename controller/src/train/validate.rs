@@ -150,6 +150,32 @@ pub fn long_moves(seed: u64, n: usize, min_dist: f64, timeout_s: f64) -> Vec<Sce
 /// Distance above which a DAgger move counts as long (the moves where the teacher saturates).
 pub const LONG_MOVE_M: f64 = 0.8;
 
+/// Starts of the axis moves ([`DaggerRound::axis`]): within this distance of the yaw axis, m...
+pub const AXIS_START_RHO_M: f64 = 0.3;
+/// ...and at least this far above or below the shoulder, m (the arm hangs or stands along the
+/// yaw axis, whose inertia nearly vanishes there).
+pub const AXIS_START_Z_M: f64 = 0.4;
+
+/// `n` seeded moves from rest longer than `min_dist` m whose start is near the yaw axis
+/// (ρ ≤ [`AXIS_START_RHO_M`], |z| ≥ [`AXIS_START_Z_M`]); start, target and C are drawn as
+/// in [`random_moves`], and the draws that miss either condition are skipped.
+pub fn axis_moves(seed: u64, n: usize, min_dist: f64, timeout_s: f64) -> Vec<Scenario> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut out = Vec::with_capacity(n);
+    while out.len() < n {
+        let start = workspace::sample(|| rng.random::<f64>());
+        let rho = (start.x * start.x + start.y * start.y).sqrt();
+        if rho > AXIS_START_RHO_M || start.z.abs() < AXIS_START_Z_M {
+            continue;
+        }
+        let (target, c) = random_move(&mut rng);
+        if (target - start).length() >= min_dist {
+            out.push(single_move(start, target, c, 0.0, timeout_s));
+        }
+    }
+    out
+}
+
 /// What one DAgger round drives.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct DaggerRound {
@@ -158,6 +184,9 @@ pub struct DaggerRound {
     /// Extra moves longer than [`LONG_MOVE_M`] (rare in the uniform draw, and the ones the
     /// network loses), no payload, frozen network.
     pub long: usize,
+    /// Extra long moves from rest near the yaw axis ([`axis_moves`]), no payload, frozen: the
+    /// hanging starts where the shipped R8e lost the arm in the hour soak (docs/soak.md).
+    pub axis: usize,
     /// Extra moves with a payload drawn from [0, 2] kg, half of them long, driven by the
     /// *adaptive* network (the states it visits while it learns a load are the ones the service
     /// meets in pick-and-place; the labels stay the nominal teacher's).
@@ -210,6 +239,8 @@ pub fn dagger_adapt(eta: f64) -> AdaptConfig {
 pub fn dagger_round(net: &RbfNetwork, seed: u64, r: &DaggerRound) -> Dataset {
     let mut scenarios = random_moves(seed, r.moves, 0.0, 8.0);
     scenarios.extend(long_moves(seed ^ 0x10_4e, r.long, LONG_MOVE_M, 8.0));
+    // Drawn from their own stream: no axis moves leaves every other move as it was.
+    scenarios.extend(axis_moves(seed ^ 0xa_c15, r.axis, LONG_MOVE_M, 8.0));
     if r.payload > 0 {
         let half = r.payload / 2;
         let mut loaded = random_moves(seed ^ 0x9a_710a, r.payload - half, 0.0, 8.0);
@@ -272,4 +303,30 @@ pub fn dagger_round(net: &RbfNetwork, seed: u64, r: &DaggerRound) -> Dataset {
         out.extend(p);
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn axis_moves_start_near_the_yaw_axis_and_are_long() {
+        let a = axis_moves(5, 50, LONG_MOVE_M, 8.0);
+        assert_eq!(a.len(), 50);
+        for sc in &a {
+            let s = DVec3::from_array(sc.start);
+            let t = DVec3::from_array(sc.moves[0].target);
+            assert!(workspace::contains(s) && workspace::contains(t));
+            assert!((s.x * s.x + s.y * s.y).sqrt() <= AXIS_START_RHO_M);
+            assert!(s.z.abs() >= AXIS_START_Z_M);
+            assert!((t - s).length() >= LONG_MOVE_M);
+            assert!(!sc.adapt && sc.moves[0].payload_kg == 0.0);
+        }
+        // Seeded: the same draw again, another one on another seed.
+        let same = axis_moves(5, 50, LONG_MOVE_M, 8.0);
+        assert!(a.iter().zip(&same).all(|(x, y)| x.start == y.start));
+        assert!(axis_moves(6, 1, LONG_MOVE_M, 8.0)[0].start != a[0].start);
+        // Both ends of the axis are drawn: hanging and standing starts.
+        assert!(a.iter().any(|sc| sc.start[2] < 0.0) && a.iter().any(|sc| sc.start[2] > 0.0));
+    }
 }
