@@ -22,6 +22,9 @@ mod plan;
 use monitor::{Heartbeats, LogTail, rss_kib};
 use plan::Role;
 
+/// `--max-rest-ripple-nm` without sensor noise, Nm (see the flag).
+pub const DEFAULT_MAX_REST_RIPPLE_NM: f64 = 0.05;
+
 /// Flags of `reach-bench soak`.
 ///
 /// Exit status: 0 when every threshold holds; 1 when one fails (or a daemon failed); 2 for bad
@@ -94,9 +97,16 @@ pub struct SoakArgs {
     /// torque's second difference while the tip is within 1 mm of the target; `MoveMetrics::
     /// rest_ripple`), Nm. A still torque at rest is 2e-8 to 6e-6 Nm on the daemons at 1 kHz, up
     /// to 3.4e-3 on a stop with deadline misses or a safe hold (10-minute soak, 2026-12-17); the
-    /// EBP chatter of docs/adaptation.md ("Chatter at rest") was 0.1–0.23 Nm.
-    #[arg(long, value_name = "NM", default_value_t = 0.05)]
-    pub max_rest_ripple_nm: f64,
+    /// EBP chatter of docs/adaptation.md ("Chatter at rest") was 0.1–0.23 Nm. Default: 0.05
+    /// without sensor noise; with `--sensor-noise` only reported unless given (0.05 m/s² of
+    /// noise alone ripples 0.066–0.068 Nm at rest, as much as chatter).
+    #[arg(long, value_name = "NM")]
+    pub max_rest_ripple_nm: Option<f64>,
+
+    /// Standard deviation of Gaussian noise on the tip acceleration the plant measures, m/s²
+    /// (`reach-plant --sensor-noise`, seeded with `--seed`).
+    #[arg(long, value_name = "S", default_value_t = 0.0)]
+    pub sensor_noise: f64,
 
     /// Threshold: RSS growth of each daemon after the warm-up, KiB.
     #[arg(long, value_name = "KIB", default_value_t = 1024)]
@@ -353,14 +363,22 @@ fn run(a: &SoakArgs) -> Result<bool, String> {
     if !(a.max_place_error_mm.is_finite() && a.max_place_error_mm > 0.0) {
         return Err("--max-place-error-mm must be > 0".into());
     }
+    if !(a.sensor_noise.is_finite() && a.sensor_noise >= 0.0) {
+        return Err("--sensor-noise must be a finite number >= 0 (m/s²)".into());
+    }
     for (flag, v) in [
         ("--max-final-error-mm", a.max_final_error_mm),
-        ("--max-rest-ripple-nm", Some(a.max_rest_ripple_nm)),
+        ("--max-rest-ripple-nm", a.max_rest_ripple_nm),
     ] {
         if v.is_some_and(|v| !(v.is_finite() && v > 0.0)) {
             return Err(format!("{flag} must be > 0"));
         }
     }
+    // Sensor noise ripples a still torque as much as chatter: then the ripple is only
+    // reported unless a limit is given.
+    let max_ripple = a
+        .max_rest_ripple_nm
+        .or((a.sensor_noise == 0.0).then_some(DEFAULT_MAX_REST_RIPPLE_NM));
     let warmup = a
         .warmup
         .unwrap_or_else(|| (0.1 * a.duration).clamp(30.0, 600.0).min(0.5 * a.duration));
@@ -479,6 +497,14 @@ fn run(a: &SoakArgs) -> Result<bool, String> {
     }
     if let Some(c) = cpu_p {
         pargs.extend([s("--cpu"), c.to_string()]);
+    }
+    if a.sensor_noise > 0.0 {
+        pargs.extend([
+            s("--sensor-noise"),
+            a.sensor_noise.to_string(),
+            s("--seed"),
+            a.seed.to_string(),
+        ]);
     }
     if let Some(d) = a.deadline_us {
         pargs.extend([s("--deadline-us"), d.to_string()]);
@@ -760,17 +786,16 @@ fn run(a: &SoakArgs) -> Result<bool, String> {
             String::new(),
         );
     }
-    let over = ripple
-        .iter()
-        .filter(|&&r| r >= a.max_rest_ripple_nm)
-        .count();
-    check(
-        "every pick and place move's torque ripple at rest below the limit (Nm)",
-        worst_ripple,
-        a.max_rest_ripple_nm,
-        over == 0,
-        format!("{over} of {} moves at or above the limit", ripple.len()),
-    );
+    if let Some(lim) = max_ripple {
+        let over = ripple.iter().filter(|&&r| r >= lim).count();
+        check(
+            "every pick and place move's torque ripple at rest below the limit (Nm)",
+            worst_ripple,
+            lim,
+            over == 0,
+            format!("{over} of {} moves at or above the limit", ripple.len()),
+        );
+    }
     check(
         "no lost sample (log gaps, dropped rows, transport errors)",
         lost_total as f64,
@@ -869,7 +894,7 @@ fn run(a: &SoakArgs) -> Result<bool, String> {
             "warmup_s": warmup, "bin_dir": bin_dir.display().to_string(),
             "max_place_error_mm": a.max_place_error_mm,
             "max_final_error_mm": a.max_final_error_mm,
-            "max_rest_ripple_nm": a.max_rest_ripple_nm,
+            "max_rest_ripple_nm": max_ripple, "sensor_noise": a.sensor_noise,
             "max_rss_growth_kib": a.max_rss_growth_kib, "fail_on_misses": a.fail_on_misses,
         },
         "wall_s": wall_s,

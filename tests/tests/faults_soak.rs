@@ -133,6 +133,10 @@ fn soak_threshold_failure_exits_nonzero() {
             &pfx,
             "--max-place-error-mm",
             "1e-9",
+            // The plant measures the tip acceleration with noise: the ripple at rest is then
+            // only reported (no limit was given).
+            "--sensor-noise",
+            "0.05",
             "--quiet",
         ],
     );
@@ -141,6 +145,16 @@ fn soak_threshold_failure_exits_nonzero() {
     assert!(stdout.contains("FAIL"), "{stdout}");
     let s = read_json(&out.join("soak.json"));
     assert_eq!(s["pass"], false);
+    assert_eq!(s["config"]["sensor_noise"], 0.05);
+    assert!(s["config"]["max_rest_ripple_nm"].is_null());
+    assert!(
+        s["checks"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .all(|c| !c["name"].as_str().unwrap().contains("ripple")),
+        "a ripple limit was checked under noise"
+    );
     let failed: Vec<_> = s["checks"]
         .as_array()
         .unwrap()
@@ -173,6 +187,19 @@ fn soak_threshold_failure_exits_nonzero() {
     );
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("nonexistent"));
+    let o = output(
+        &bench,
+        &[
+            "soak",
+            "--duration",
+            "10s",
+            "--sensor-noise=-1",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+    );
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--sensor-noise"));
 }
 
 #[test]
