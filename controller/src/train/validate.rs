@@ -37,17 +37,28 @@ fn single_move(start: DVec3, target: DVec3, c: f64, payload: f64, timeout_s: f64
 
 /// Seeded random single-move scenarios from rest.
 pub fn random_moves(seed: u64, n: usize, payload: f64, timeout_s: f64) -> Vec<Scenario> {
-    draw_moves(seed, n, 0.0, payload, timeout_s)
+    draw_moves(seed, n, 0.0, payload, timeout_s, |_| true)
 }
 
 /// `n` seeded single moves from rest (start uniform in the workspace, target and C as
-/// [`random_move`] draws them) whose straight-line distance is at least `min_dist` m; the draws
-/// of shorter ones are skipped, so `min_dist = 0` keeps every draw.
-fn draw_moves(seed: u64, n: usize, min_dist: f64, payload: f64, timeout_s: f64) -> Vec<Scenario> {
+/// [`random_move`] draws them) whose start passes `start_ok` and whose straight-line distance
+/// is at least `min_dist` m. A start that fails is skipped before the target is drawn, and so are
+/// the draws of shorter moves: `min_dist = 0` with a `start_ok` always true keeps every draw.
+fn draw_moves(
+    seed: u64,
+    n: usize,
+    min_dist: f64,
+    payload: f64,
+    timeout_s: f64,
+    start_ok: impl Fn(DVec3) -> bool,
+) -> Vec<Scenario> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut out = Vec::with_capacity(n);
     while out.len() < n {
         let start = workspace::sample(|| rng.random::<f64>());
+        if !start_ok(start) {
+            continue;
+        }
         let (target, c) = random_move(&mut rng);
         if (target - start).length() >= min_dist {
             out.push(single_move(start, target, c, payload, timeout_s));
@@ -144,7 +155,7 @@ pub fn compare(net: &RbfNetwork, moves: &[Scenario]) -> (Vec<Compared>, Summary)
 /// Seeded random moves from rest whose straight-line distance is at least `min_dist` m
 /// (rejection sampling from the same start/target distribution as [`random_moves`]).
 pub fn long_moves(seed: u64, n: usize, min_dist: f64, timeout_s: f64) -> Vec<Scenario> {
-    draw_moves(seed, n, min_dist, 0.0, timeout_s)
+    draw_moves(seed, n, min_dist, 0.0, timeout_s, |_| true)
 }
 
 /// Distance above which a DAgger move counts as long (the moves where the teacher saturates).
@@ -160,20 +171,9 @@ pub const AXIS_START_Z_M: f64 = 0.4;
 /// (ρ ≤ [`AXIS_START_RHO_M`], |z| ≥ [`AXIS_START_Z_M`]); start, target and C are drawn as
 /// in [`random_moves`], and the draws that miss either condition are skipped.
 pub fn axis_moves(seed: u64, n: usize, min_dist: f64, timeout_s: f64) -> Vec<Scenario> {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut out = Vec::with_capacity(n);
-    while out.len() < n {
-        let start = workspace::sample(|| rng.random::<f64>());
-        let rho = (start.x * start.x + start.y * start.y).sqrt();
-        if rho > AXIS_START_RHO_M || start.z.abs() < AXIS_START_Z_M {
-            continue;
-        }
-        let (target, c) = random_move(&mut rng);
-        if (target - start).length() >= min_dist {
-            out.push(single_move(start, target, c, 0.0, timeout_s));
-        }
-    }
-    out
+    draw_moves(seed, n, min_dist, 0.0, timeout_s, |s| {
+        (s.x * s.x + s.y * s.y).sqrt() <= AXIS_START_RHO_M && s.z.abs() >= AXIS_START_Z_M
+    })
 }
 
 /// What one DAgger round drives.
