@@ -447,13 +447,14 @@ fn run(a: &SoakArgs) -> Result<bool, String> {
         )
     };
     println!(
-        "reach-bench soak: {:.0} s at {} Hz, {} cycles planned ({} moves), seed {}, model {}, \
-         prefix {prefix}, plant cpu {cpu_p:?}, controller cpu {cpu_c:?}, out {}",
+        "reach-bench soak: {:.0} s at {} Hz, {} cycles planned ({} moves), seed {}, sensor noise \
+         {} m/s², model {}, prefix {prefix}, plant cpu {cpu_p:?}, controller cpu {cpu_c:?}, out {}",
         a.duration,
         a.rate,
         plan.cycles.len(),
         plan.scenario.moves.len(),
         a.seed,
+        a.sensor_noise,
         a.model.display(),
         a.out.display()
     );
