@@ -172,34 +172,23 @@ fn soak_threshold_failure_exits_nonzero() {
     );
     assert!(leftovers(&pfx).is_empty());
 
-    // Bad arguments: exit 2 with a message.
-    let o = output(
-        &bench,
-        &[
-            "soak",
-            "--duration",
-            "10s",
-            "--model",
-            "/nonexistent.safetensors",
-            "--out",
-            out.to_str().unwrap(),
-        ],
-    );
-    assert_eq!(o.status.code(), Some(2));
-    assert!(String::from_utf8_lossy(&o.stderr).contains("nonexistent"));
-    let o = output(
-        &bench,
-        &[
-            "soak",
-            "--duration",
-            "10s",
-            "--sensor-noise=-1",
-            "--out",
-            out.to_str().unwrap(),
-        ],
-    );
-    assert_eq!(o.status.code(), Some(2));
-    assert!(String::from_utf8_lossy(&o.stderr).contains("--sensor-noise"));
+    // Bad arguments: exit 2 with a message naming what is wrong.
+    for (bad, named) in [
+        (
+            ["--model", "/nonexistent.safetensors"].as_slice(),
+            "nonexistent",
+        ),
+        (&["--sensor-noise=-1"], "--sensor-noise"),
+    ] {
+        let mut args = vec!["soak", "--duration", "10s", "--out", out.to_str().unwrap()];
+        args.extend(bad);
+        let o = output(&bench, &args);
+        assert_eq!(o.status.code(), Some(2), "{bad:?}");
+        assert!(
+            String::from_utf8_lossy(&o.stderr).contains(named),
+            "{bad:?}"
+        );
+    }
 }
 
 #[test]

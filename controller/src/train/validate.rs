@@ -172,7 +172,7 @@ pub const AXIS_START_Z_M: f64 = 0.4;
 /// in [`random_moves`], and the draws that miss either condition are skipped.
 pub fn axis_moves(seed: u64, n: usize, min_dist: f64, timeout_s: f64) -> Vec<Scenario> {
     draw_moves(seed, n, min_dist, 0.0, timeout_s, |s| {
-        (s.x * s.x + s.y * s.y).sqrt() <= AXIS_START_RHO_M && s.z.abs() >= AXIS_START_Z_M
+        s.truncate().length() <= AXIS_START_RHO_M && s.z.abs() >= AXIS_START_Z_M
     })
 }
 
