@@ -821,8 +821,9 @@ fn run(a: &SoakArgs) -> Result<bool, String> {
         0.0,
         stops == 0,
         format!(
-            "{} periods braked by the plant's speed monitor; {} samples of recovery by the \
+            "{} by the track monitor; {} periods braked; {} samples of recovery by the \
              controller",
+            u(&psum, "track_stops"),
             u(&psum, "protective_stop_periods"),
             u(&csum, "recovery_samples")
         ),
@@ -913,6 +914,7 @@ fn run(a: &SoakArgs) -> Result<bool, String> {
         "max_consecutive_misses": u(&psum, "max_consecutive_misses"),
         "safe_holds": u(&psum, "safe_holds"),
         "protective_stops": stops,
+        "track_stops": u(&psum, "track_stops"),
         "stale_torques": u(&psum, "stale_torques"),
         "controller_overruns": u(&csum, "overruns"),
         "controller_skipped": u(&csum, "skipped"),

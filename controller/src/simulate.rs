@@ -63,8 +63,13 @@ pub fn print_table(moves: &[MoveMetrics]) {
         );
         if m.lost {
             println!(
-                "     ^ lost: the plant's protective stop braked the arm and the controller \
-                 recovered it; the figures include the recovery"
+                "     ^ lost: the plant's protective stop ({}) braked the arm and the controller \
+                 recovered it; the figures include the recovery",
+                if m.off_track {
+                    "the tip left its line"
+                } else {
+                    "a joint too fast"
+                }
             );
         }
     }

@@ -92,6 +92,13 @@ pub struct Args {
     #[arg(long, value_name = "RAD_S", default_value_t = 20.0)]
     pub speed_limit: f64,
 
+    /// Protective stop, second trigger: when the tip is farther than this (m) from the segment
+    /// between where the move began and its target, the controller has lost the arm even if it
+    /// moves slowly; the plant brakes it as above. Not checked while the controller answers with
+    /// its recovery move. 0 turns the track monitor off.
+    #[arg(long, value_name = "M", default_value_t = reach_shared::hold::StopLimits::TRACK_LIMIT_M)]
+    pub track_limit: f64,
+
     /// Brake stiffness of the safe hold and the protective stop, s⁻² (the brake is
     /// computed-torque on the plant's true model: τ = H (Kp Δq − Kd q̇) + h0).
     #[arg(long, value_name = "KP", default_value_t = reach_shared::hold::Brake::default().kp)]

@@ -36,7 +36,7 @@ use reach_shared::scenario::Scenario;
 use crate::Args;
 use crate::writer::{self, QUEUE_CAPACITY};
 use reach_ipc::loop_hist::LoopHistograms as Hdr;
-use reach_shared::hold::{Brake, HoldCounts, HoldEvent, SafeHold, SpeedLimit};
+use reach_shared::hold::{Brake, HoldCounts, HoldEvent, SafeHold, StopCause, StopLimits};
 
 /// Why the loop stopped.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -122,6 +122,13 @@ pub fn run(a: &Args) -> Result<(), (u8, String)> {
         return Err((
             2,
             "--speed-limit must be a finite number of rad/s above 0".into(),
+        ));
+    }
+    if !(a.track_limit.is_finite() && a.track_limit >= 0.0) {
+        return Err((
+            2,
+            "--track-limit must be a finite number of metres, >= 0 (0 turns the track monitor off)"
+                .into(),
         ));
     }
     if !(a.wait_for_controller.is_finite() && a.wait_for_controller >= 0.0) {
@@ -379,9 +386,10 @@ impl Loop<'_, '_> {
         let mut hold = SafeHold::new(
             self.brake,
             self.a.hold_after,
-            SpeedLimit {
+            StopLimits {
                 speed_limit: self.a.speed_limit,
-                ..SpeedLimit::default_at(1.0 / self.runner.dt())
+                track_limit: self.a.track_limit,
+                ..StopLimits::default_at(1.0 / self.runner.dt())
             },
             self.runner.state(),
             self.runner.payload(),
@@ -406,11 +414,17 @@ impl Loop<'_, '_> {
                 break Stop::EndOfScenario;
             };
             s.plant_id = self.c.plant_id;
-            match hold.monitor(self.runner.state()) {
-                HoldEvent::StopEntered => tracing::warn!(
+            match hold.monitor(&s) {
+                HoldEvent::StopEntered(StopCause::Speed) => tracing::warn!(
                     "a joint passed {} rad/s at sample {k}: protective stop (the controller lost \
                      the arm; braking until it rests)",
                     self.a.speed_limit
+                ),
+                HoldEvent::StopEntered(StopCause::Track) => tracing::warn!(
+                    "the tip is more than {} m off move {}'s line at sample {k}: protective stop \
+                     (the controller lost the arm; braking until it rests)",
+                    self.a.track_limit,
+                    s.move_index
                 ),
                 HoldEvent::StopReleased => {
                     tracing::warn!("arm at rest at sample {k}: protective stop released")
@@ -432,11 +446,12 @@ impl Loop<'_, '_> {
                 if let Some(h) = &mut self.hdr {
                     h.answered(s.send_ns, now, &t);
                 }
+                hold.answer_flags(t.flags);
                 t.tau
             });
             let (tau, missed, ev) = hold.torque(answer, self.runner.state(), self.runner.payload());
             match ev {
-                HoldEvent::None | HoldEvent::StopEntered | HoldEvent::StopReleased => {}
+                HoldEvent::None | HoldEvent::StopEntered(_) | HoldEvent::StopReleased => {}
                 HoldEvent::Entered { silent } => tracing::warn!(
                     "controller silent for {silent} periods at sample {k}: safe hold \
                      (joint brake around the current position + gravity)"
@@ -492,7 +507,7 @@ fn summarise(
     tracing::info!(
         "reach-plant summary: stopped by {stop_s}; {} samples ({:.3} s plant time, {:.3} s wall), \
          {} misses (max {} in a row), {} safe hold(s) over {} periods, {} protective stop(s) \
-         over {} periods, {} stale and {} foreign \
+         ({} off track) over {} periods, {} stale and {} foreign \
          torques, {} late period starts, {} log rows written, {} dropped, {} transport errors",
         c.samples,
         runner.sample_index() as f64 / scenario.rate_hz,
@@ -502,6 +517,7 @@ fn summarise(
         c.hold.holds,
         c.hold.hold_periods,
         c.hold.protective_stops,
+        c.hold.track_stops,
         c.hold.stop_periods,
         c.stale_torques,
         c.foreign_torques,
@@ -553,6 +569,8 @@ fn summarise(
             "safe_hold_periods": c.hold.hold_periods,
             "protective_stops": c.hold.protective_stops,
             "protective_stop_periods": c.hold.stop_periods,
+            "track_stops": c.hold.track_stops,
+            "track_limit_m": a.track_limit,
             "stale_torques": c.stale_torques,
             "foreign_torques": c.foreign_torques,
             "safe_torques": c.safe_torques,

@@ -24,8 +24,21 @@
 //! controller says, until every joint has been slower than `rest_speed` for `rest_periods`
 //! periods in a row, and hands the arm back. Without it a lost arm winds up and, folded onto
 //! the yaw axis where that joint's inertia vanishes, spins until the integration overflows.
+//!
+//! The speed monitor alone misses an arm that is lost but slow: with no torque at all the arm
+//! swings under gravity below the speed limit (up to 18.6 rad/s in `tests/lost_arm.rs`), and in
+//! the hour soaks lost arms flailed for seconds below it (one for 7.8 s, its joints wound by
+//! several turns). So the stop has a second
+//! trigger, the track monitor: the tip is more than `track_limit` (0.5 m by default) from the
+//! segment between where the move began and its target. Every move the law makes is meant to be
+//! near that segment (the teacher's is straight); 0.5 m is above the steady sag of an arm that
+//! carries 2 kg it was not told about (0.33 m at worst, `compare`) and below the swings of the
+//! lost arms. While the controller answers with its recovery move (`RECOVERING`, a joint-space
+//! move that may leave the line) the track monitor waits, and the segment starts again where
+//! the law takes over.
 
 use crate::arm::{Arm, Geometry, JointState};
+use crate::msg::StateSample;
 use glam::DVec3;
 
 /// The computed-torque joint brake of the safe hold and the protective stop (gains per unit
@@ -85,9 +98,19 @@ pub enum HoldEvent {
         silent: u64,
     },
     Released,
-    /// The protective stop began (a joint passed the speed limit) or ended (the arm rests).
-    StopEntered,
+    /// The protective stop began (a joint passed the speed limit, or the tip left its track) or
+    /// ended (the arm rests).
+    StopEntered(StopCause),
     StopReleased,
+}
+
+/// What started a protective stop.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StopCause {
+    /// A joint turned faster than [`StopLimits::speed_limit`].
+    Speed,
+    /// The tip was farther than [`StopLimits::track_limit`] from its move's segment.
+    Track,
 }
 
 /// Counters of the miss/hold policy.
@@ -102,27 +125,49 @@ pub struct HoldCounts {
     /// Times the protective stop was entered, and the periods it braked.
     pub protective_stops: u64,
     pub stop_periods: u64,
+    /// Of `protective_stops`, those the track monitor started (the rest: the speed monitor).
+    pub track_stops: u64,
 }
 
-/// The plant's speed monitor (see the module doc).
+/// The plant's speed and track monitors (see the module doc).
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct SpeedLimit {
+pub struct StopLimits {
     /// rad/s on any joint that starts the protective stop.
     pub speed_limit: f64,
+    /// m: the tip's distance from the segment between the move's start and its target that
+    /// starts the protective stop; 0 (or infinity) turns the track monitor off.
+    pub track_limit: f64,
     /// rad/s below which every joint must stay, for `rest_periods` periods, to end it.
     pub rest_speed: f64,
     pub rest_periods: u32,
 }
 
-impl SpeedLimit {
-    /// 20 rad/s; released after 0.3 s below 0.05 rad/s at `rate_hz`.
+impl StopLimits {
+    /// The default track limit, m.
+    pub const TRACK_LIMIT_M: f64 = 0.5;
+
+    /// 20 rad/s and 0.5 m; released after 0.3 s below 0.05 rad/s at `rate_hz`.
     pub fn default_at(rate_hz: f64) -> Self {
-        SpeedLimit {
+        StopLimits {
             speed_limit: 20.0,
+            track_limit: Self::TRACK_LIMIT_M,
             rest_speed: 0.05,
             rest_periods: ((0.3 * rate_hz) as u32).max(1),
         }
     }
+}
+
+/// The squared distance of `p` from the segment `a`–`b` (from `a` when they coincide).
+#[inline]
+pub fn segment_distance_sq(p: DVec3, a: DVec3, b: DVec3) -> f64 {
+    let ab = b - a;
+    let len_sq = ab.length_squared();
+    let t = if len_sq > 0.0 {
+        ((p - a).dot(ab) / len_sq).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    (p - (a + t * ab)).length_squared()
 }
 
 /// What a period applies: a torque as it is, or the brake towards a joint position.
@@ -137,10 +182,14 @@ enum Pick {
 pub struct SafeHold {
     pub brake: Brake,
     pub hold_after: u32,
-    pub limit: SpeedLimit,
+    pub limit: StopLimits,
     /// Protective stop: the position braked to, and the periods at rest so far.
     stop: Option<[f64; 3]>,
     resting: u32,
+    /// Track monitor: the move being tracked and where its segment starts (None: anchor at the
+    /// next state); and whether the controller's last answer was its recovery move.
+    track: Option<(u32, DVec3)>,
+    recovering: bool,
     last_tau: [f64; 3],
     silent: u64,
     q_hold: Option<[f64; 3]>,
@@ -152,7 +201,7 @@ impl SafeHold {
     pub fn new(
         brake: Brake,
         hold_after: u32,
-        limit: SpeedLimit,
+        limit: StopLimits,
         s: &JointState,
         payload: f64,
     ) -> Self {
@@ -162,6 +211,8 @@ impl SafeHold {
             limit,
             stop: None,
             resting: 0,
+            track: None,
+            recovering: false,
             last_tau: gravity(&s.q, payload),
             silent: 0,
             q_hold: None,
@@ -179,15 +230,30 @@ impl SafeHold {
         self.stop.is_some()
     }
 
-    /// Updates the protective stop for state `s`, before it is published; returns its change.
-    pub fn monitor(&mut self, s: &JointState) -> HoldEvent {
+    /// Updates the protective stop for state `s` (the plant's own, before it is published);
+    /// returns its change.
+    pub fn monitor(&mut self, s: &StateSample) -> HoldEvent {
         let fastest = s.qd.iter().fold(0.0f64, |m, v| m.max(v.abs()));
         match self.stop {
-            None if fastest > self.limit.speed_limit => {
+            None => {
+                let cause = if fastest > self.limit.speed_limit {
+                    Some(StopCause::Speed)
+                } else if self.off_track(s) {
+                    Some(StopCause::Track)
+                } else {
+                    None
+                };
+                let Some(cause) = cause else {
+                    return HoldEvent::None;
+                };
                 self.stop = Some(s.q);
                 self.resting = 0;
+                self.track = None;
                 self.counts.protective_stops += 1;
-                HoldEvent::StopEntered
+                if cause == StopCause::Track {
+                    self.counts.track_stops += 1;
+                }
+                HoldEvent::StopEntered(cause)
             }
             Some(_) => {
                 if fastest < self.limit.rest_speed {
@@ -202,8 +268,34 @@ impl SafeHold {
                     HoldEvent::None
                 }
             }
-            None => HoldEvent::None,
         }
+    }
+
+    /// The track monitor: true when the tip is farther than the track limit from the segment
+    /// between the tracked move's start and its target. A new move (or the first state after a
+    /// stop or a recovery) anchors the segment at the tip instead.
+    fn off_track(&mut self, s: &StateSample) -> bool {
+        let lim = self.limit.track_limit;
+        if self.recovering || !(lim > 0.0 && lim.is_finite()) {
+            self.track = None;
+            return false;
+        }
+        let tip = DVec3::from_array(s.tip);
+        match self.track {
+            Some((index, start)) if index == s.move_index => {
+                segment_distance_sq(tip, start, DVec3::from_array(s.target)) > lim * lim
+            }
+            _ => {
+                self.track = Some((s.move_index, tip));
+                false
+            }
+        }
+    }
+
+    /// Records the [`torque_flags`](crate::msg::torque_flags) of the controller's answer in
+    /// time (a miss keeps the last): the track monitor waits while it says `RECOVERING`.
+    pub fn answer_flags(&mut self, flags: u32) {
+        self.recovering = flags & crate::msg::torque_flags::RECOVERING != 0;
     }
 
     /// The [`state_flags`](crate::msg::state_flags) the plant adds to the state it publishes:

@@ -280,6 +280,9 @@ pub struct MoveMetrics {
     /// `hold`), and the figures include the recovery. Only the in-process simulation knows it
     /// (the log has no column for it); rows alone leave it false.
     pub lost: bool,
+    /// Of a lost move: its first stop came from the track monitor (the tip strayed from the
+    /// line), not from the speed monitor.
+    pub off_track: bool,
 }
 
 /// The tip's distance to the target within which [`MoveMetrics::rest_ripple`] counts a row, m.
@@ -356,6 +359,7 @@ impl MoveTracker {
                     max_joint_speed: 0.0,
                     rest_ripple: 0.0,
                     lost: false,
+                    off_track: false,
                 },
                 t0: row.t,
                 t10: None,

@@ -4,7 +4,7 @@
 //! compute, apply, adapt), so a daemon run without deadline misses logs the same bits.
 
 use crate::control::Controller;
-use crate::hold::{Brake, HoldEvent, SafeHold, SpeedLimit};
+use crate::hold::{Brake, HoldEvent, SafeHold, StopCause, StopLimits};
 use crate::log::LogRow;
 use crate::msg::torque_flags;
 use crate::runner::{MoveMetrics, MoveTracker, PlantOptions, Runner};
@@ -27,24 +27,28 @@ pub fn simulate<E>(
 ) -> Result<SimResult, E> {
     let mut runner = Runner::new(scenario.clone(), opts);
     let mut tracker = MoveTracker::new();
-    // The plant daemon's miss policy and speed monitor with its defaults (`reach-plant
-    // --hold-after 2`, 20 rad/s): a state the controller refuses is answered with SAFE_TORQUE,
+    // The plant daemon's miss policy, speed and track monitors with its defaults (`reach-plant
+    // --hold-after 2`, 20 rad/s, 0.5 m): a state the controller refuses is answered with SAFE_TORQUE,
     // which the plant does not apply.
     let mut hold = SafeHold::new(
         Brake::default(),
         2,
-        SpeedLimit::default_at(scenario.rate_hz),
+        StopLimits::default_at(scenario.rate_hz),
         runner.state(),
         runner.payload(),
     );
-    let mut lost_moves: Vec<u32> = Vec::new();
+    let mut lost_moves: Vec<(u32, StopCause)> = Vec::new();
     while let Some(mut s) = runner.observe() {
-        if hold.monitor(runner.state()) == HoldEvent::StopEntered {
-            lost_moves.push(s.move_index);
+        if let HoldEvent::StopEntered(cause) = hold.monitor(&s) {
+            lost_moves.push((s.move_index, cause));
         }
         s.flags |= hold.state_flags();
         let out = ctrl.compute(&s);
         let answer = (out.flags & torque_flags::SAFE_TORQUE == 0).then_some(out.tau);
+        if answer.is_some() {
+            // As the plant: only a torque it accepts says whether the controller recovers.
+            hold.answer_flags(out.flags);
+        }
         let (tau, missed, _) = hold.torque(answer, runner.state(), runner.payload());
         let row = runner.apply(tau, missed);
         hold.applied(row.tau);
@@ -53,8 +57,11 @@ pub fn simulate<E>(
         on_row(&row)?;
     }
     let mut moves = tracker.finish();
-    for i in lost_moves {
+    for (i, cause) in lost_moves {
         if let Some(m) = moves.get_mut(i as usize) {
+            if !m.lost {
+                m.off_track = cause == StopCause::Track;
+            }
             m.lost = true;
         }
     }

@@ -1,11 +1,14 @@
 //! A controller that loses the arm: the plant's protective stop brakes it (no NaN, no runaway),
-//! hands it back once it rests, and wound-up joints stay acceptable to the controller.
+//! hands it back once it rests, and wound-up joints stay acceptable to the controller. A lost
+//! arm that swings slowly is stopped too, by the track monitor.
 
+use reach_shared::arm::JointState;
 use reach_shared::control::{AdaptConfig, Controller, network_input};
-use reach_shared::hold::{Brake, HoldEvent, SafeHold, SpeedLimit};
+use reach_shared::hold::{Brake, HoldEvent, SafeHold, StopCause, StopLimits, segment_distance_sq};
 use reach_shared::msg::StateSample;
+use reach_shared::msg::torque_flags;
 use reach_shared::rbf::{RbfNetwork, RbfParams};
-use reach_shared::runner::PlantOptions;
+use reach_shared::runner::{PlantOptions, Runner};
 use reach_shared::scenario::Scenario;
 use reach_shared::sim;
 
@@ -72,31 +75,153 @@ fn a_lost_arm_is_stopped_and_never_goes_nan() {
 
 #[test]
 fn protective_stop_enters_above_the_limit_and_releases_at_rest() {
-    let limit = SpeedLimit {
+    let limit = StopLimits {
         speed_limit: 20.0,
+        track_limit: 0.5,
         rest_speed: 0.05,
         rest_periods: 3,
     };
-    let mut s = reach_shared::arm::JointState {
+    let mut s = StateSample {
         q: [0.1, -0.2, -0.5],
-        qd: [0.0; 3],
+        tip: [0.3, 0.1, 0.0],
+        target: [0.4, 0.2, 0.1],
+        ..StateSample::ZERO
     };
-    let mut h = SafeHold::new(Brake::default(), 2, limit, &s, 0.0);
+    let js = |s: &StateSample| JointState { q: s.q, qd: s.qd };
+    let mut h = SafeHold::new(Brake::default(), 2, limit, &js(&s), 0.0);
     assert_eq!(h.monitor(&s), HoldEvent::None);
     s.qd = [0.0, 20.5, 0.0];
-    assert_eq!(h.monitor(&s), HoldEvent::StopEntered);
+    assert_eq!(h.monitor(&s), HoldEvent::StopEntered(StopCause::Speed));
     assert!(h.stopped());
     // The controller's answer is ignored (brake instead) but it is not a miss.
-    let (tau, missed, _) = h.torque(Some([1.0, 2.0, 3.0]), &s, 0.0);
+    let (tau, missed, _) = h.torque(Some([1.0, 2.0, 3.0]), &js(&s), 0.0);
     assert!(!missed && tau != [1.0, 2.0, 3.0]);
     s.qd = [0.0; 3];
     assert_eq!(h.monitor(&s), HoldEvent::None);
     assert_eq!(h.monitor(&s), HoldEvent::None);
     assert_eq!(h.monitor(&s), HoldEvent::StopReleased);
-    let (tau, missed, _) = h.torque(Some([1.0, 2.0, 3.0]), &s, 0.0);
+    let (tau, missed, _) = h.torque(Some([1.0, 2.0, 3.0]), &js(&s), 0.0);
     assert!(!missed && tau == [1.0, 2.0, 3.0]);
     assert_eq!(h.counts.protective_stops, 1);
+    assert_eq!(h.counts.track_stops, 0);
     assert_eq!(h.counts.misses, 0);
+}
+
+#[test]
+fn segment_distance_is_to_the_nearest_point_of_the_segment() {
+    use glam::DVec3;
+    let (a, b) = (DVec3::ZERO, DVec3::new(1.0, 0.0, 0.0));
+    let d = |p: [f64; 3]| segment_distance_sq(DVec3::from_array(p), a, b).sqrt();
+    assert_eq!(d([0.5, 0.3, 0.0]), 0.3);
+    assert_eq!(d([0.5, 0.0, -0.4]), 0.4);
+    // Beyond either end: the distance to that end (an overshoot counts).
+    assert_eq!(d([1.6, 0.0, 0.0]), 0.6000000000000001);
+    assert_eq!(d([-0.3, 0.4, 0.0]), 0.5);
+    // A move of length zero: the distance to its start.
+    assert_eq!(segment_distance_sq(DVec3::ONE, a, a), 3.0);
+}
+
+#[test]
+fn track_monitor_stops_an_arm_off_its_line_and_waits_while_it_recovers() {
+    let limit = StopLimits {
+        speed_limit: 20.0,
+        track_limit: 0.5,
+        rest_speed: 0.05,
+        rest_periods: 2,
+    };
+    // Move 0 from (0.3, 0.1, 0) to (0.4, 0.2, 0.1); the tip wanders below it, slowly.
+    let mut s = StateSample {
+        q: [0.1, -0.2, -0.5],
+        qd: [0.0, 3.0, 0.0],
+        tip: [0.3, 0.1, 0.0],
+        target: [0.4, 0.2, 0.1],
+        ..StateSample::ZERO
+    };
+    let js = |s: &StateSample| JointState { q: s.q, qd: s.qd };
+    let mut h = SafeHold::new(Brake::default(), 2, limit, &js(&s), 0.0);
+    assert_eq!(h.monitor(&s), HoldEvent::None, "anchors the segment");
+    s.tip = [0.3, 0.1, -0.49];
+    assert_eq!(h.monitor(&s), HoldEvent::None, "0.49 m off: within");
+    s.tip = [0.3, 0.1, -0.51];
+    assert_eq!(h.monitor(&s), HoldEvent::StopEntered(StopCause::Track));
+    assert_eq!((h.counts.protective_stops, h.counts.track_stops), (1, 1));
+    // At rest: released; the controller then answers with its recovery move, which may go
+    // anywhere: no stop.
+    s.qd = [0.0; 3];
+    h.monitor(&s);
+    assert_eq!(h.monitor(&s), HoldEvent::StopReleased);
+    h.answer_flags(torque_flags::RECOVERING);
+    s.tip = [0.9, -0.5, -0.6];
+    assert_eq!(h.monitor(&s), HoldEvent::None);
+    assert!(!h.stopped());
+    // The law takes over where the recovery left the tip: the segment starts there.
+    h.answer_flags(0);
+    s.tip = [0.35, 0.15, 0.05];
+    assert_eq!(h.monitor(&s), HoldEvent::None, "re-anchored");
+    s.tip = [0.35, 0.15, -0.3];
+    assert_eq!(h.monitor(&s), HoldEvent::None, "0.35 m off the new segment");
+    // A new move anchors its own segment, whatever the last one's.
+    s.move_index = 1;
+    s.tip = [0.0, -0.6, 0.0];
+    assert_eq!(h.monitor(&s), HoldEvent::None);
+    // Off: never trips.
+    let mut off = SafeHold::new(
+        Brake::default(),
+        2,
+        StopLimits {
+            track_limit: 0.0,
+            ..limit
+        },
+        &js(&s),
+        0.0,
+    );
+    off.monitor(&s);
+    s.tip = [5.0, 5.0, 5.0];
+    assert_eq!(off.monitor(&s), HoldEvent::None);
+}
+
+/// With no torque at all the arm swings under gravity like a pendulum: lost, but slower than
+/// the speed monitor's 20 rad/s. Only the track monitor stops it.
+#[test]
+fn a_slow_lost_arm_is_stopped_by_the_track_monitor() {
+    let sc = scenario();
+    let limits = StopLimits {
+        track_limit: 0.0,
+        ..StopLimits::default_at(sc.rate_hz)
+    };
+    // Speed monitor alone: the arm swings far off the line for seconds and is never stopped.
+    let mut r = Runner::new(sc.clone(), PlantOptions::default());
+    let mut h = SafeHold::new(Brake::default(), 2, limits, r.state(), r.payload());
+    let (mut worst_off, mut max_qd) = (0.0f64, 0.0f64);
+    let start = reach_shared::arm::Geometry::new(&r.state().q).tip;
+    let target = glam::DVec3::from_array(sc.moves[0].target);
+    for _ in 0..5000 {
+        let Some(s) = r.observe() else { break };
+        assert_eq!(h.monitor(&s), HoldEvent::None);
+        let (tau, _, _) = h.torque(Some([0.0; 3]), r.state(), r.payload());
+        r.apply(tau, false);
+        let d = segment_distance_sq(glam::DVec3::from_array(s.tip), start, target).sqrt();
+        worst_off = worst_off.max(d);
+        max_qd = s.qd.iter().fold(max_qd, |m, v| m.max(v.abs()));
+    }
+    assert!(max_qd < 20.0, "{max_qd} rad/s");
+    assert!(worst_off > 0.5, "{worst_off} m");
+    assert_eq!(h.counts.protective_stops, 0);
+
+    // The in-process loop with the defaults: the track monitor stops it, again after every
+    // hand-back (the network still gives no torque), and the tip stays near the limit.
+    let mut c = Controller::rbf(constant_torque_net([0.0; 3]), AdaptConfig::default());
+    let mut worst = 0.0f64;
+    let res = sim::simulate(&sc, &mut c, PlantOptions::default(), |row| {
+        let d = segment_distance_sq(glam::DVec3::from_array(row.tip), start, target).sqrt();
+        worst = worst.max(d);
+        Ok::<_, ()>(())
+    })
+    .unwrap();
+    assert!(res.moves[0].lost);
+    assert!(c.counters().protective_stops >= 1, "{:?}", c.counters());
+    assert!(c.counters().recovery_samples > 0, "{:?}", c.counters());
+    assert!(worst < 0.6, "{worst} m off the line");
 }
 
 #[test]
