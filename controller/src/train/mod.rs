@@ -233,6 +233,10 @@ pub struct ValidateArgs {
     /// Payload carried (kg) during the moves; the network is not told.
     #[arg(long, default_value_t = 0.0)]
     pub payload: f64,
+    /// Which moves: `random` (anywhere in the workspace), `long` (longer than 0.8 m) or `axis`
+    /// (long, from rest near the yaw axis: where R8e lost its hour-soak moves 510 and 741).
+    #[arg(long, value_enum, default_value_t = validate::MoveSet::Random)]
+    pub set: validate::MoveSet,
     /// Print JSON instead of a table.
     #[arg(long)]
     pub json: bool,
@@ -747,7 +751,7 @@ pub fn validate_main(a: ValidateArgs) -> ExitCode {
     if !(a.payload.is_finite() && (0.0..=10.0).contains(&a.payload)) {
         return fail("--payload must be in [0, 10] kg");
     }
-    let moves = validate::random_moves(a.seed, a.moves, a.payload, 15.0);
+    let moves = validate::validation_moves(a.set, a.seed, a.moves, a.payload, 15.0);
     let (rows, s) = validate::compare(&m.network(), &moves);
     if a.json {
         let v = serde_json::json!({ "summary": s, "moves": rows });

@@ -152,6 +152,41 @@ pub fn compare(net: &RbfNetwork, moves: &[Scenario]) -> (Vec<Compared>, Summary)
     (rows, s)
 }
 
+/// Which moves `validate --set` draws.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum MoveSet {
+    /// Moves from rest anywhere in the workspace ([`random_moves`]; the documented validation
+    /// set is seed 2024, and `--moves 100 --seed 555` the held-out screening set).
+    Random,
+    /// Only moves longer than [`LONG_MOVE_M`] (the ones where the teacher saturates).
+    Long,
+    /// Long moves from rest near the yaw axis ([`axis_moves`]), where the arm hangs or stands
+    /// and the yaw joint's inertia nearly vanishes.
+    Axis,
+}
+
+/// The validation moves of `set`: seeded, from rest, carrying `payload` kg (the network is not
+/// told). `Random` draws exactly [`random_moves`].
+pub fn validation_moves(
+    set: MoveSet,
+    seed: u64,
+    n: usize,
+    payload: f64,
+    timeout_s: f64,
+) -> Vec<Scenario> {
+    match set {
+        MoveSet::Random => draw_moves(seed, n, 0.0, payload, timeout_s, |_| true),
+        MoveSet::Long => draw_moves(seed, n, LONG_MOVE_M, payload, timeout_s, |_| true),
+        MoveSet::Axis => draw_moves(seed, n, LONG_MOVE_M, payload, timeout_s, near_axis),
+    }
+}
+
+/// A start of the axis moves: within [`AXIS_START_RHO_M`] of the yaw axis and at least
+/// [`AXIS_START_Z_M`] above or below the shoulder.
+fn near_axis(s: DVec3) -> bool {
+    s.truncate().length() <= AXIS_START_RHO_M && s.z.abs() >= AXIS_START_Z_M
+}
+
 /// Seeded random moves from rest whose straight-line distance is at least `min_dist` m
 /// (rejection sampling from the same start/target distribution as [`random_moves`]).
 pub fn long_moves(seed: u64, n: usize, min_dist: f64, timeout_s: f64) -> Vec<Scenario> {
@@ -171,9 +206,7 @@ pub const AXIS_START_Z_M: f64 = 0.4;
 /// (ρ ≤ [`AXIS_START_RHO_M`], |z| ≥ [`AXIS_START_Z_M`]); start, target and C are drawn as
 /// in [`random_moves`], and the draws that miss either condition are skipped.
 pub fn axis_moves(seed: u64, n: usize, min_dist: f64, timeout_s: f64) -> Vec<Scenario> {
-    draw_moves(seed, n, min_dist, 0.0, timeout_s, |s| {
-        s.truncate().length() <= AXIS_START_RHO_M && s.z.abs() >= AXIS_START_Z_M
-    })
+    draw_moves(seed, n, min_dist, 0.0, timeout_s, near_axis)
 }
 
 /// What one DAgger round drives.
@@ -328,5 +361,23 @@ mod tests {
         assert!(axis_moves(6, 1, LONG_MOVE_M, 8.0)[0].start != a[0].start);
         // Both ends of the axis are drawn: hanging and standing starts.
         assert!(a.iter().any(|sc| sc.start[2] < 0.0) && a.iter().any(|sc| sc.start[2] > 0.0));
+    }
+
+    /// `validate --set`: random is the documented set's draw; long and axis are the DAgger
+    /// draws of the same seed, with the payload asked for.
+    #[test]
+    fn validation_sets_draw_what_they_say() {
+        let starts = |v: &[Scenario]| v.iter().map(|sc| sc.start).collect::<Vec<_>>();
+        let r = validation_moves(MoveSet::Random, 2024, 24, 0.0, 15.0);
+        assert_eq!(starts(&r), starts(&random_moves(2024, 24, 0.0, 15.0)));
+        let l = validation_moves(MoveSet::Long, 9, 10, 0.0, 15.0);
+        assert_eq!(starts(&l), starts(&long_moves(9, 10, LONG_MOVE_M, 15.0)));
+        let a = validation_moves(MoveSet::Axis, 9, 10, 1.5, 15.0);
+        let plain = axis_moves(9, 10, LONG_MOVE_M, 15.0);
+        assert_eq!(starts(&a), starts(&plain));
+        for (sc, p) in a.iter().zip(&plain) {
+            assert_eq!(sc.moves[0].target, p.moves[0].target);
+            assert_eq!(sc.moves[0].payload_kg, 1.5);
+        }
     }
 }
