@@ -32,7 +32,7 @@
 //! trigger, the track monitor: the tip is more than `track_limit` (0.5 m by default) from the
 //! segment between where the move began and its target. Every move the law makes is meant to be
 //! near that segment (the teacher's is straight); 0.5 m is above the steady sag of an arm that
-//! carries 2 kg it was not told about (0.33 m at worst, `compare`) and below the swings of the
+//! carries 2 kg it was not told about (0.35 m at worst, `compare`) and below the swings of the
 //! lost arms. While the controller answers with its recovery move (`RECOVERING`, a joint-space
 //! move that may leave the line) the track monitor waits, and the segment starts again where
 //! the law takes over.
