@@ -24,8 +24,9 @@ pub mod state_flags {
     /// The plant is in safe hold (controller silent); `tip_acc` is not from a controller torque.
     pub const SAFE_HOLD: u32 = 1 << 3;
     /// The plant's protective stop is on: a joint passed the speed limit or the tip strayed
-    /// from its move's line (see `hold`), the plant brakes the arm and ignores the controller's torque until the arm has been at rest for a while. The
-    /// controller takes it as "the arm was lost" (an adaptive network is reset).
+    /// from its move's line (see `hold`); the plant brakes the arm and ignores the controller's
+    /// torque until the arm has been at rest for a while. The controller takes it as "the arm
+    /// was lost" (an adaptive network is reset).
     pub const PROTECTIVE_STOP: u32 = 1 << 4;
 }
 

@@ -35,6 +35,31 @@ fn scenario() -> Scenario {
     .unwrap()
 }
 
+/// The limits of the monitor tests (20 rad/s, 0.5 m, rest below 0.05 rad/s for
+/// `rest_periods`), a state of move 0 from (0.3, 0.1, 0) to (0.4, 0.2, 0.1) moving at `qd`, and
+/// a hold started in it.
+fn monitor_setup(rest_periods: u32, qd: [f64; 3]) -> (StopLimits, StateSample, SafeHold) {
+    let limit = StopLimits {
+        speed_limit: 20.0,
+        track_limit: 0.5,
+        rest_speed: 0.05,
+        rest_periods,
+    };
+    let s = StateSample {
+        q: [0.1, -0.2, -0.5],
+        qd,
+        tip: [0.3, 0.1, 0.0],
+        target: [0.4, 0.2, 0.1],
+        ..StateSample::ZERO
+    };
+    let h = SafeHold::new(Brake::default(), 2, limit, &joint_state(&s), 0.0);
+    (limit, s, h)
+}
+
+fn joint_state(s: &StateSample) -> JointState {
+    JointState { q: s.q, qd: s.qd }
+}
+
 #[test]
 fn a_lost_arm_is_stopped_and_never_goes_nan() {
     let mut c = Controller::rbf(
@@ -75,32 +100,19 @@ fn a_lost_arm_is_stopped_and_never_goes_nan() {
 
 #[test]
 fn protective_stop_enters_above_the_limit_and_releases_at_rest() {
-    let limit = StopLimits {
-        speed_limit: 20.0,
-        track_limit: 0.5,
-        rest_speed: 0.05,
-        rest_periods: 3,
-    };
-    let mut s = StateSample {
-        q: [0.1, -0.2, -0.5],
-        tip: [0.3, 0.1, 0.0],
-        target: [0.4, 0.2, 0.1],
-        ..StateSample::ZERO
-    };
-    let js = |s: &StateSample| JointState { q: s.q, qd: s.qd };
-    let mut h = SafeHold::new(Brake::default(), 2, limit, &js(&s), 0.0);
+    let (_, mut s, mut h) = monitor_setup(3, [0.0; 3]);
     assert_eq!(h.monitor(&s), HoldEvent::None);
     s.qd = [0.0, 20.5, 0.0];
     assert_eq!(h.monitor(&s), HoldEvent::StopEntered(StopCause::Speed));
     assert!(h.stopped());
     // The controller's answer is ignored (brake instead) but it is not a miss.
-    let (tau, missed, _) = h.torque(Some([1.0, 2.0, 3.0]), &js(&s), 0.0);
+    let (tau, missed, _) = h.torque(Some([1.0, 2.0, 3.0]), &joint_state(&s), 0.0);
     assert!(!missed && tau != [1.0, 2.0, 3.0]);
     s.qd = [0.0; 3];
     assert_eq!(h.monitor(&s), HoldEvent::None);
     assert_eq!(h.monitor(&s), HoldEvent::None);
     assert_eq!(h.monitor(&s), HoldEvent::StopReleased);
-    let (tau, missed, _) = h.torque(Some([1.0, 2.0, 3.0]), &js(&s), 0.0);
+    let (tau, missed, _) = h.torque(Some([1.0, 2.0, 3.0]), &joint_state(&s), 0.0);
     assert!(!missed && tau == [1.0, 2.0, 3.0]);
     assert_eq!(h.counts.protective_stops, 1);
     assert_eq!(h.counts.track_stops, 0);
@@ -123,22 +135,8 @@ fn segment_distance_is_to_the_nearest_point_of_the_segment() {
 
 #[test]
 fn track_monitor_stops_an_arm_off_its_line_and_waits_while_it_recovers() {
-    let limit = StopLimits {
-        speed_limit: 20.0,
-        track_limit: 0.5,
-        rest_speed: 0.05,
-        rest_periods: 2,
-    };
     // Move 0 from (0.3, 0.1, 0) to (0.4, 0.2, 0.1); the tip wanders below it, slowly.
-    let mut s = StateSample {
-        q: [0.1, -0.2, -0.5],
-        qd: [0.0, 3.0, 0.0],
-        tip: [0.3, 0.1, 0.0],
-        target: [0.4, 0.2, 0.1],
-        ..StateSample::ZERO
-    };
-    let js = |s: &StateSample| JointState { q: s.q, qd: s.qd };
-    let mut h = SafeHold::new(Brake::default(), 2, limit, &js(&s), 0.0);
+    let (limit, mut s, mut h) = monitor_setup(2, [0.0, 3.0, 0.0]);
     assert_eq!(h.monitor(&s), HoldEvent::None, "anchors the segment");
     s.tip = [0.3, 0.1, -0.49];
     assert_eq!(h.monitor(&s), HoldEvent::None, "0.49 m off: within");
@@ -172,7 +170,7 @@ fn track_monitor_stops_an_arm_off_its_line_and_waits_while_it_recovers() {
             track_limit: 0.0,
             ..limit
         },
-        &js(&s),
+        &joint_state(&s),
         0.0,
     );
     off.monitor(&s);

@@ -175,7 +175,7 @@ pub fn validation_moves(
     timeout_s: f64,
 ) -> Vec<Scenario> {
     match set {
-        MoveSet::Random => draw_moves(seed, n, 0.0, payload, timeout_s, |_| true),
+        MoveSet::Random => random_moves(seed, n, payload, timeout_s),
         MoveSet::Long => draw_moves(seed, n, LONG_MOVE_M, payload, timeout_s, |_| true),
         MoveSet::Axis => draw_moves(seed, n, LONG_MOVE_M, payload, timeout_s, near_axis),
     }
