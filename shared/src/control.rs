@@ -164,7 +164,29 @@ pub struct Controller {
     in_stop: bool,
     /// Recovering from a protective stop (see [`Controller::compute`]).
     recovering: bool,
+    /// The recovery's integral of the joint error (rad·s) and the plant time of its last sample.
+    recovery_integral: [f64; 3],
+    recovery_last_t: Option<f64>,
+    /// The recovery came to rest short of its goal: its integral is on (see [`RECOVERY_KI`]).
+    recovery_integrating: bool,
 }
+
+/// The recovery's integral gain, s⁻¹: the brake's Δq becomes Δq + KI·∫Δq dt. The integral is
+/// switched on only when the arm first comes to rest (every joint below 0.05 rad/s) outside the
+/// hand-back tolerance and within [`RECOVERY_INTEGRATE_WITHIN`] of the goal: where the nominal
+/// brake law stopped short because of a payload it cannot see. From then on it integrates every
+/// sample. With Kp = 100 s⁻² and Kd = 20 s⁻¹ the loop s³ + Kd s² + Kp s + Kp·KI has its poles at
+/// −13.8 and −3.1 ± 2.2j s⁻¹ (damping 0.81). A recovery that ends on its own never switches it
+/// on, so it is exactly as before. (Integrating during the approach wound the integral up: an
+/// unloaded arm overshot by 1 mm, its tip stopped for an instant at the turn, and the move
+/// ended there by stillness 4–5 mm off. Integrating only at rest crept 2 kg in over 2.8 s.)
+pub const RECOVERY_KI: f64 = 2.0;
+/// rad; see [`RECOVERY_KI`].
+pub const RECOVERY_INTEGRATE_WITHIN: f64 = 0.5;
+/// Bound of KI·∫Δq per joint, rad (anti-windup). For scale: at rest the nominal brake carrying
+/// 2 kg at the tip sags by 0.17–0.29 rad on the elbow in four stretched-out poses (computed from
+/// its steady state; the test pose is the 0.29 one).
+pub const RECOVERY_INTEGRAL_MAX: f64 = 1.0;
 
 impl Controller {
     /// The teacher on the nominal arm (it does not know the payload).
@@ -207,6 +229,9 @@ impl Controller {
             last_reset: false,
             in_stop: false,
             recovering: false,
+            recovery_integral: [0.0; 3],
+            recovery_last_t: None,
+            recovery_integrating: false,
         }
     }
 
@@ -270,14 +295,35 @@ impl Controller {
     /// stays near Kp·0.5/Kd = 2.5 rad/s, far below the plant's limit. `None` once the arm rests
     /// within 0.15 rad of it: the law takes over from there (what is left is a small tip error,
     /// the kind it handles).
-    fn recovery_torque(&self, s: &StateSample) -> Option<[f64; 3]> {
+    ///
+    /// The brake law is the nominal arm's, so an unknown payload makes it sag: carrying 1.7 kg
+    /// it came to rest 87 mm (more than 0.15 rad) off and never handed back (session 18). Hence
+    /// the integral action ([`RECOVERY_KI`]) once it rests short of the goal, integrated over
+    /// the plant's clock (`s.t`, so daemons and the in-process loop agree).
+    fn recovery_torque(&mut self, s: &StateSample) -> Option<[f64; 3]> {
         let home = crate::arm::inverse_kinematics(DVec3::from_array(s.target)).ok()?;
         let dq: [f64; 3] = core::array::from_fn(|i| crate::math::wrap_angle(home[i] - s.q[i]));
         let still = s.qd.iter().all(|v| v.abs() < 0.05);
         if still && dq.iter().all(|d| d.abs() < 0.15) {
             return None;
         }
-        let dq = dq.map(|d| d.clamp(-0.5, 0.5));
+        // A late or repeated sample adds nothing; a gap (misses) adds at most 50 ms.
+        let dt = self
+            .recovery_last_t
+            .map_or(0.0, |t| (s.t - t).clamp(0.0, 0.05));
+        self.recovery_last_t = Some(s.t);
+        // Here the arm is moving, or at rest outside the tolerance (see RECOVERY_KI).
+        let near = dq.iter().all(|d| d.abs() < RECOVERY_INTEGRATE_WITHIN);
+        self.recovery_integrating |= still && near;
+        if self.recovery_integrating && near {
+            let bound = RECOVERY_INTEGRAL_MAX / RECOVERY_KI;
+            for (i, d) in self.recovery_integral.iter_mut().zip(dq) {
+                *i = (*i + d * dt).clamp(-bound, bound);
+            }
+        }
+        let dq: [f64; 3] = core::array::from_fn(|i| {
+            dq[i].clamp(-0.5, 0.5) + RECOVERY_KI * self.recovery_integral[i]
+        });
         let js = crate::arm::JointState { q: s.q, qd: s.qd };
         Some(Brake::default().toward(&Arm::NOMINAL, &dq, &js))
     }
@@ -297,6 +343,9 @@ impl Controller {
             self.counters.protective_stops += 1;
             self.reset();
             self.recovering = true;
+            self.recovery_integral = [0.0; 3];
+            self.recovery_last_t = None;
+            self.recovery_integrating = false;
         }
         self.in_stop = stop;
         let mut flags = if self.last_reset {

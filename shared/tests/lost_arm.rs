@@ -254,3 +254,53 @@ fn wound_joints_are_accepted_and_look_the_same_to_the_network() {
     absurd.q[0] = 1e6;
     assert!(absurd.validate().is_err());
 }
+
+/// The recovery after a stop, carrying `payload` kg it was not told about, from rest at the
+/// scenario's start towards its target: (seconds until it hands back to the law or None, tip
+/// error then in m).
+fn recover_with(payload: f64, target: [f64; 3]) -> (Option<f64>, f64) {
+    let sc = Scenario::parse(&format!(
+        "rate_hz = 1000\nstart = [0.25, -0.15, -0.35]\n[[move]]\ntarget = {target:?}\n\
+         damping = 650\ntimeout_s = 20\npayload_kg = {payload}\n"
+    ))
+    .unwrap();
+    let mut r = Runner::new(sc, PlantOptions::default());
+    let mut c = Controller::rbf(constant_torque_net([0.0; 3]), AdaptConfig::default());
+    let mut first = true;
+    while let Some(mut s) = r.observe() {
+        if first {
+            // The plant's stop has just released: the controller saw it and recovers.
+            s.flags |= reach_shared::msg::state_flags::PROTECTIVE_STOP;
+            first = false;
+        }
+        let out = c.compute(&s);
+        if out.flags & torque_flags::RECOVERING == 0 {
+            let err = glam::DVec3::from_array(s.tip).distance(glam::DVec3::from_array(target));
+            return (Some(s.t), err);
+        }
+        r.apply(out.tau, false);
+        if s.t > 10.0 {
+            let err = glam::DVec3::from_array(s.tip).distance(glam::DVec3::from_array(target));
+            return (None, err);
+        }
+    }
+    unreachable!("the move cannot end before it hands back or times out")
+}
+
+#[test]
+fn the_recovery_reaches_its_target_under_an_unknown_payload() {
+    // The arm stretched out forward and low: 2 kg at the tip sags the nominal brake law by more
+    // than its 0.15 rad hand-back tolerance (0.29 rad on the elbow); the integral action takes
+    // the sag out.
+    let target = [0.5, 0.1, -0.2];
+    for payload in [0.0, 1.0, 2.0] {
+        let (handed_back, err) = recover_with(payload, target);
+        let t = handed_back
+            .unwrap_or_else(|| panic!("{payload} kg: still recovering after 10 s, {err} m off"));
+        assert!(t < 4.0, "{payload} kg: handed back after {t} s");
+        // Measured: 0 and 1 kg rest inside the 0.15 rad tolerance at once (3.5 and 56 mm off,
+        // after 0.73 and 0.71 s: the integral never switches on); 2 kg rests outside it, and
+        // the integral brings it in: 9.4 mm off after 1.83 s. Without it, 2 kg never handed back.
+        assert!(err < 0.1, "{payload} kg: {err} m off at the hand-back");
+    }
+}
