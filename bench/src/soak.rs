@@ -330,6 +330,17 @@ fn u(v: &Value, key: &str) -> u64 {
     v[key].as_u64().unwrap_or(0)
 }
 
+/// The moves the plant's summary marks lost, with whether the track monitor stopped them.
+fn lost_moves(psum: &Value) -> Vec<(u64, bool)> {
+    psum["moves"]
+        .as_array()
+        .into_iter()
+        .flatten()
+        .filter(|m| m["lost"].as_bool() == Some(true))
+        .map(|m| (u(m, "index"), m["off_track"].as_bool() == Some(true)))
+        .collect()
+}
+
 fn timed_out(m: &MoveMetrics, timeout_s: f64, rate: f64) -> bool {
     m.duration_s >= timeout_s - 1.5 / rate
 }
@@ -815,6 +826,7 @@ fn run(a: &SoakArgs) -> Result<bool, String> {
         ),
     );
     let stops = u(&psum, "protective_stops");
+    let lost = lost_moves(&psum);
     check(
         "no protective stop (the controller never lost the arm)",
         stops as f64,
@@ -822,10 +834,18 @@ fn run(a: &SoakArgs) -> Result<bool, String> {
         stops == 0,
         format!(
             "{} by the track monitor; {} periods braked; {} samples of recovery by the \
-             controller",
+             controller; lost moves: {}",
             u(&psum, "track_stops"),
             u(&psum, "protective_stop_periods"),
-            u(&csum, "recovery_samples")
+            u(&csum, "recovery_samples"),
+            if lost.is_empty() {
+                "none".to_string()
+            } else {
+                lost.iter()
+                    .map(|(i, track)| format!("{i} ({})", if *track { "track" } else { "speed" }))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            }
         ),
     );
     check(
@@ -915,6 +935,7 @@ fn run(a: &SoakArgs) -> Result<bool, String> {
         "safe_holds": u(&psum, "safe_holds"),
         "protective_stops": stops,
         "track_stops": u(&psum, "track_stops"),
+        "lost_moves": lost.iter().map(|(i, track)| json!({"move": i, "off_track": track})).collect::<Vec<_>>(),
         "stale_torques": u(&psum, "stale_torques"),
         "controller_overruns": u(&csum, "overruns"),
         "controller_skipped": u(&csum, "skipped"),

@@ -45,6 +45,11 @@ pub enum Stop {
     Signal,
 }
 
+/// Protective stops whose move the loop records (a fixed capacity: the loop allocates nothing).
+/// A stop lasts until the arm rests, at least a few hundred ms, so this is hours of a controller
+/// that loses the arm all the time; the hour soak's stops number a few.
+pub const STOP_RECORD: usize = 4096;
+
 /// Counters of the real-time loop.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct Counts {
@@ -65,6 +70,8 @@ pub struct Counts {
     /// simulation's (the e2e tests compare that much of a run with misses).
     pub first_miss: Option<u64>,
     pub errors: HotErrors,
+    /// Protective stops past [`STOP_RECORD`]: counted, but their moves are not marked lost.
+    pub stops_unrecorded: u64,
     /// This run's id on the wire: the runner's (from --seed) mixed with the start time and pid,
     /// so that a restarted plant with the same seed is a new plant to the controller.
     pub plant_id: u64,
@@ -230,6 +237,7 @@ pub fn run(a: &Args) -> Result<(), (u8, String)> {
                 ..Counts::default()
             },
             hdr: a.hist_dir.as_ref().map(|_| Box::new(Hdr::new(period_ns))),
+            stops: Box::new(heapless::Vec::new()),
             t: Timing {
                 round_trip: Histogram::new(),
                 uplink: Histogram::new(),
@@ -248,9 +256,12 @@ pub fn run(a: &Args) -> Result<(), (u8, String)> {
         if let (Some(dir), Some(h)) = (&a.hist_dir, &lp.hdr) {
             h.write(dir).map_err(|e| (1, e))?;
         }
-        Ok::<_, (u8, String)>((stop, lp.c, lp.t, report, granted, wall_s, lp.runner))
+        Ok::<_, (u8, String)>((
+            stop, lp.c, lp.t, report, granted, wall_s, lp.runner, lp.stops,
+        ))
     });
-    let (stop, c, t, report, granted, wall_s, runner) = result?;
+    let (stop, c, t, mut report, granted, wall_s, runner, stops) = result?;
+    reach_shared::runner::mark_stops(&mut report.moves, &stops);
     summarise(
         a, &scenario, stop, &c, &t, &report, &granted, wall_s, &runner,
     )?;
@@ -273,6 +284,8 @@ struct Loop<'a, 'q> {
     c: Counts,
     /// Per-sample HDR histograms (`--hist-dir`).
     hdr: Option<Box<Hdr>>,
+    /// The protective stops so far: (move, cause), for the per-move summary.
+    stops: Box<heapless::Vec<(u32, StopCause), STOP_RECORD>>,
     t: Timing,
 }
 
@@ -414,7 +427,13 @@ impl Loop<'_, '_> {
                 break Stop::EndOfScenario;
             };
             s.plant_id = self.c.plant_id;
-            match hold.monitor(&s) {
+            let ev = hold.monitor(&s);
+            if let HoldEvent::StopEntered(cause) = ev
+                && self.stops.push((s.move_index, cause)).is_err()
+            {
+                self.c.stops_unrecorded += 1;
+            }
+            match ev {
                 HoldEvent::StopEntered(StopCause::Speed) => tracing::warn!(
                     "a joint passed {} rad/s at sample {k}: protective stop (the controller lost \
                      the arm; braking until it rests)",
@@ -536,7 +555,7 @@ fn summarise(
     for m in &report.moves {
         tracing::info!(
             "move {}: C {} payload {} kg, distance {:.1} mm, rise {:.3} s, final error {:.3} mm, \
-             overshoot {:.3} mm, {:.3} s",
+             overshoot {:.3} mm, {:.3} s{}",
             m.index,
             m.damping,
             m.payload,
@@ -544,7 +563,18 @@ fn summarise(
             m.rise_s,
             m.final_error * 1e3,
             m.overshoot * 1e3,
-            m.duration_s
+            m.duration_s,
+            match (m.lost, m.off_track) {
+                (false, _) => "",
+                (true, false) => "; lost (protective stop: joint speed)",
+                (true, true) => "; lost (protective stop: off track)",
+            }
+        );
+    }
+    if c.stops_unrecorded > 0 {
+        tracing::warn!(
+            "{} protective stops past the first {STOP_RECORD}: their moves are not marked lost",
+            c.stops_unrecorded
         );
     }
     if let Some(path) = &a.summary {
@@ -570,6 +600,7 @@ fn summarise(
             "protective_stops": c.hold.protective_stops,
             "protective_stop_periods": c.hold.stop_periods,
             "track_stops": c.hold.track_stops,
+            "stops_unrecorded": c.stops_unrecorded,
             "track_limit_m": a.track_limit,
             "stale_torques": c.stale_torques,
             "foreign_torques": c.foreign_torques,

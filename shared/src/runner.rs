@@ -15,6 +15,7 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 
 use crate::arm::{self, Arm, Geometry, JointState};
+use crate::hold::StopCause;
 use crate::log::LogRow;
 use crate::msg::{PROTOCOL_VERSION, StateSample, state_flags};
 use crate::scenario::Scenario;
@@ -277,12 +278,27 @@ pub struct MoveMetrics {
     /// gave 0.1–0.2 Nm.
     pub rest_ripple: f64,
     /// The controller lost the arm during this move: the plant's protective stop braked it (see
-    /// `hold`), and the figures include the recovery. Only the in-process simulation knows it
-    /// (the log has no column for it); rows alone leave it false.
+    /// `hold`), and the figures include the recovery. Set by [`mark_stops`] from the stops the
+    /// loop saw (the in-process simulation and the plant daemon both do); the log has no column
+    /// for it, so metrics from rows alone leave it false.
     pub lost: bool,
     /// Of a lost move: its first stop came from the track monitor (the tip strayed from the
     /// line), not from the speed monitor.
     pub off_track: bool,
+}
+
+/// Marks the moves that the protective stops `(move index, cause)` of a run caught as
+/// [`MoveMetrics::lost`], and as [`MoveMetrics::off_track`] when a move's first stop came from the
+/// track monitor. Indices past `moves` are ignored.
+pub fn mark_stops(moves: &mut [MoveMetrics], stops: &[(u32, StopCause)]) {
+    for &(i, cause) in stops {
+        if let Some(m) = moves.get_mut(i as usize) {
+            if !m.lost {
+                m.off_track = cause == StopCause::Track;
+            }
+            m.lost = true;
+        }
+    }
 }
 
 /// The tip's distance to the target within which [`MoveMetrics::rest_ripple`] counts a row, m.

@@ -57,14 +57,7 @@ pub fn simulate<E>(
         on_row(&row)?;
     }
     let mut moves = tracker.finish();
-    for (i, cause) in lost_moves {
-        if let Some(m) = moves.get_mut(i as usize) {
-            if !m.lost {
-                m.off_track = cause == StopCause::Track;
-            }
-            m.lost = true;
-        }
-    }
+    crate::runner::mark_stops(&mut moves, &lost_moves);
     Ok(SimResult {
         moves,
         samples: runner.sample_index(),

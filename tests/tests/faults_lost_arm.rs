@@ -100,6 +100,9 @@ fn faults_lost_arm_is_stopped_by_the_plant() {
     assert!(stops >= 1, "{sm}");
     assert!(r.flagged > 0, "no state carried PROTECTIVE_STOP");
     assert!(r.stderr.contains("protective stop"), "{}", r.stderr);
+    // The summary marks the move lost, as the in-process loop does.
+    assert_eq!(sm["moves"][0]["lost"].as_bool(), Some(true), "{sm}");
+    assert_eq!(sm["stops_unrecorded"].as_u64(), Some(0), "{sm}");
     let mut max_qd = 0.0f64;
     let mut braked = 0;
     for row in &r.rows {
@@ -125,6 +128,13 @@ fn faults_slow_lost_arm_is_stopped_by_the_track_monitor() {
     assert_eq!(sm["track_limit_m"].as_f64(), Some(0.5), "{sm}");
     assert!(r.flagged > 0, "no state carried PROTECTIVE_STOP");
     assert!(r.stderr.contains("off move 0's line"), "{}", r.stderr);
+    assert_eq!(sm["moves"][0]["lost"].as_bool(), Some(true), "{sm}");
+    assert_eq!(sm["moves"][0]["off_track"].as_bool(), Some(true), "{sm}");
+    assert!(
+        r.stderr.contains("lost (protective stop: off track)"),
+        "{}",
+        r.stderr
+    );
     // The stop caught it near the limit: within 0.5 s of passing 0.5 m off the segment, the
     // tip got no farther than 0.65 m (the brake, critically damped at 10 rad/s, stops a tip
     // moving at v within about v / (e·10 rad/s): 0.1 m from the 3 m/s of the fall; 0.603 m
