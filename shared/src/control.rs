@@ -169,6 +169,8 @@ pub struct Controller {
     recovery_last_t: Option<f64>,
     /// The recovery came to rest short of its goal: its integral is on (see [`RECOVERY_KI`]).
     recovery_integrating: bool,
+    /// The move whose goal the integral is for.
+    recovery_move: Option<u32>,
 }
 
 /// The recovery's integral gain, s⁻¹: the brake's Δq becomes Δq + KI·∫Δq dt. The integral is
@@ -232,6 +234,7 @@ impl Controller {
             recovery_integral: [0.0; 3],
             recovery_last_t: None,
             recovery_integrating: false,
+            recovery_move: None,
         }
     }
 
@@ -307,6 +310,13 @@ impl Controller {
         if still && dq.iter().all(|d| d.abs() < 0.15) {
             return None;
         }
+        // A new move (a new target, perhaps a new payload): what was integrated for the old goal
+        // says nothing about the new one.
+        if self.recovery_move != Some(s.move_index) {
+            self.recovery_move = Some(s.move_index);
+            self.recovery_integral = [0.0; 3];
+            self.recovery_integrating = false;
+        }
         // A late or repeated sample adds nothing; a gap (misses) adds at most 50 ms.
         let dt = self
             .recovery_last_t
@@ -346,6 +356,7 @@ impl Controller {
             self.recovery_integral = [0.0; 3];
             self.recovery_last_t = None;
             self.recovery_integrating = false;
+            self.recovery_move = None;
         }
         self.in_stop = stop;
         let mut flags = if self.last_reset {

@@ -304,3 +304,56 @@ fn the_recovery_reaches_its_target_under_an_unknown_payload() {
         assert!(err < 0.1, "{payload} kg: {err} m off at the hand-back");
     }
 }
+
+#[test]
+fn the_recovery_integral_starts_afresh_at_a_new_move() {
+    // Carrying 2 kg, the recovery rests short of its goal and switches its integral on.
+    let target = [0.5, 0.1, -0.2];
+    let sc = Scenario::parse(&format!(
+        "rate_hz = 1000\nstart = [0.25, -0.15, -0.35]\n[[move]]\ntarget = {target:?}\n\
+         damping = 650\ntimeout_s = 20\npayload_kg = 2.0\n"
+    ))
+    .unwrap();
+    let mut r = Runner::new(sc, PlantOptions::default());
+    let mut c = Controller::rbf(constant_torque_net([0.0; 3]), AdaptConfig::default());
+    let stop = reach_shared::msg::state_flags::PROTECTIVE_STOP;
+    let mut last = StateSample::ZERO;
+    for k in 0..1500 {
+        let mut s = r.observe().unwrap();
+        if k == 0 {
+            s.flags |= stop;
+        }
+        let out = c.compute(&s);
+        assert!(
+            out.flags & torque_flags::RECOVERING != 0,
+            "handed back at {k}"
+        );
+        r.apply(out.tau, false);
+        last = s;
+    }
+    let fresh_answer = |s: &StateSample| {
+        let mut f = Controller::rbf(constant_torque_net([0.0; 3]), AdaptConfig::default());
+        f.compute(&StateSample { flags: stop, ..*s }).tau
+    };
+    // Still the first move: the integral is on, so the torque is not a fresh recovery's.
+    let same = StateSample {
+        t: last.t + 0.001,
+        seq: last.seq + 1,
+        ..last
+    };
+    let out = c.compute(&same);
+    assert!(out.flags & torque_flags::RECOVERING != 0);
+    assert_ne!(out.tau, fresh_answer(&same));
+    // The same state, but of the next move with another target: the torque is a fresh
+    // recovery's; the old goal's integral is gone.
+    let next = StateSample {
+        move_index: 1,
+        target: [0.4, -0.2, 0.1],
+        t: last.t + 0.002,
+        seq: last.seq + 2,
+        ..last
+    };
+    let out = c.compute(&next);
+    assert!(out.flags & torque_flags::RECOVERING != 0);
+    assert_eq!(out.tau, fresh_answer(&next));
+}
