@@ -164,13 +164,21 @@ pub struct Controller {
     in_stop: bool,
     /// Recovering from a protective stop (see [`Controller::compute`]).
     recovering: bool,
-    /// The recovery's integral of the joint error (rad·s) and the plant time of its last sample.
-    recovery_integral: [f64; 3],
-    recovery_last_t: Option<f64>,
-    /// The recovery came to rest short of its goal: its integral is on (see [`RECOVERY_KI`]).
-    recovery_integrating: bool,
+    /// The recovery's integral action (see [`RECOVERY_KI`]).
+    recovery_i: RecoveryIntegral,
+}
+
+/// The state of the recovery's integral action; `Default` at each protective stop.
+#[derive(Debug, Clone, Copy, Default)]
+struct RecoveryIntegral {
+    /// ∫Δq dt per joint, rad·s.
+    integral: [f64; 3],
+    /// The plant time of the last recovery sample.
+    last_t: Option<f64>,
+    /// The recovery came to rest short of its goal: the integral is on.
+    on: bool,
     /// The move whose goal the integral is for.
-    recovery_move: Option<u32>,
+    move_index: Option<u32>,
 }
 
 /// The recovery's integral gain, s⁻¹: the brake's Δq becomes Δq + KI·∫Δq dt. The integral is
@@ -231,10 +239,7 @@ impl Controller {
             last_reset: false,
             in_stop: false,
             recovering: false,
-            recovery_integral: [0.0; 3],
-            recovery_last_t: None,
-            recovery_integrating: false,
-            recovery_move: None,
+            recovery_i: RecoveryIntegral::default(),
         }
     }
 
@@ -312,28 +317,28 @@ impl Controller {
         }
         // A new move (a new target, perhaps a new payload): what was integrated for the old goal
         // says nothing about the new one.
-        if self.recovery_move != Some(s.move_index) {
-            self.recovery_move = Some(s.move_index);
-            self.recovery_integral = [0.0; 3];
-            self.recovery_integrating = false;
+        let ri = &mut self.recovery_i;
+        if ri.move_index != Some(s.move_index) {
+            *ri = RecoveryIntegral {
+                move_index: Some(s.move_index),
+                last_t: ri.last_t,
+                ..RecoveryIntegral::default()
+            };
         }
         // A late or repeated sample adds nothing; a gap (misses) adds at most 50 ms.
-        let dt = self
-            .recovery_last_t
-            .map_or(0.0, |t| (s.t - t).clamp(0.0, 0.05));
-        self.recovery_last_t = Some(s.t);
+        let dt = ri.last_t.map_or(0.0, |t| (s.t - t).clamp(0.0, 0.05));
+        ri.last_t = Some(s.t);
         // Here the arm is moving, or at rest outside the tolerance (see RECOVERY_KI).
         let near = dq.iter().all(|d| d.abs() < RECOVERY_INTEGRATE_WITHIN);
-        self.recovery_integrating |= still && near;
-        if self.recovery_integrating && near {
+        ri.on |= still && near;
+        if ri.on && near {
             let bound = RECOVERY_INTEGRAL_MAX / RECOVERY_KI;
-            for (i, d) in self.recovery_integral.iter_mut().zip(dq) {
+            for (i, d) in ri.integral.iter_mut().zip(dq) {
                 *i = (*i + d * dt).clamp(-bound, bound);
             }
         }
-        let dq: [f64; 3] = core::array::from_fn(|i| {
-            dq[i].clamp(-0.5, 0.5) + RECOVERY_KI * self.recovery_integral[i]
-        });
+        let dq: [f64; 3] =
+            core::array::from_fn(|i| dq[i].clamp(-0.5, 0.5) + RECOVERY_KI * ri.integral[i]);
         let js = crate::arm::JointState { q: s.q, qd: s.qd };
         Some(Brake::default().toward(&Arm::NOMINAL, &dq, &js))
     }
@@ -353,10 +358,7 @@ impl Controller {
             self.counters.protective_stops += 1;
             self.reset();
             self.recovering = true;
-            self.recovery_integral = [0.0; 3];
-            self.recovery_last_t = None;
-            self.recovery_integrating = false;
-            self.recovery_move = None;
+            self.recovery_i = RecoveryIntegral::default();
         }
         self.in_stop = stop;
         let mut flags = if self.last_reset {

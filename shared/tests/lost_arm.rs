@@ -255,17 +255,30 @@ fn wound_joints_are_accepted_and_look_the_same_to_the_network() {
     assert!(absurd.validate().is_err());
 }
 
-/// The recovery after a stop, carrying `payload` kg it was not told about, from rest at the
-/// scenario's start towards its target: (seconds until it hands back to the law or None, tip
-/// error then in m).
-fn recover_with(payload: f64, target: [f64; 3]) -> (Option<f64>, f64) {
+/// A plant at rest at (0.25, −0.15, −0.35) carrying `payload` kg on a move to `target`, and a
+/// controller whose network gives no torque (so every torque it answers is the recovery's).
+fn recovery_setup(payload: f64, target: [f64; 3]) -> (Runner, Controller) {
     let sc = Scenario::parse(&format!(
         "rate_hz = 1000\nstart = [0.25, -0.15, -0.35]\n[[move]]\ntarget = {target:?}\n\
          damping = 650\ntimeout_s = 20\npayload_kg = {payload}\n"
     ))
     .unwrap();
-    let mut r = Runner::new(sc, PlantOptions::default());
-    let mut c = Controller::rbf(constant_torque_net([0.0; 3]), AdaptConfig::default());
+    let c = Controller::rbf(constant_torque_net([0.0; 3]), AdaptConfig::default());
+    (Runner::new(sc, PlantOptions::default()), c)
+}
+
+/// The controller's answer to `s`, which must be a recovery torque.
+fn recovery_answer(c: &mut Controller, s: &StateSample) -> [f64; 3] {
+    let out = c.compute(s);
+    assert!(out.flags & torque_flags::RECOVERING != 0, "not recovering");
+    out.tau
+}
+
+/// The recovery after a stop, carrying `payload` kg it was not told about, from rest at the
+/// scenario's start towards its target: (seconds until it hands back to the law or None, tip
+/// error then in m).
+fn recover_with(payload: f64, target: [f64; 3]) -> (Option<f64>, f64) {
+    let (mut r, mut c) = recovery_setup(payload, target);
     let mut first = true;
     while let Some(mut s) = r.observe() {
         if first {
@@ -308,14 +321,7 @@ fn the_recovery_reaches_its_target_under_an_unknown_payload() {
 #[test]
 fn the_recovery_integral_starts_afresh_at_a_new_move() {
     // Carrying 2 kg, the recovery rests short of its goal and switches its integral on.
-    let target = [0.5, 0.1, -0.2];
-    let sc = Scenario::parse(&format!(
-        "rate_hz = 1000\nstart = [0.25, -0.15, -0.35]\n[[move]]\ntarget = {target:?}\n\
-         damping = 650\ntimeout_s = 20\npayload_kg = 2.0\n"
-    ))
-    .unwrap();
-    let mut r = Runner::new(sc, PlantOptions::default());
-    let mut c = Controller::rbf(constant_torque_net([0.0; 3]), AdaptConfig::default());
+    let (mut r, mut c) = recovery_setup(2.0, [0.5, 0.1, -0.2]);
     let stop = reach_shared::msg::state_flags::PROTECTIVE_STOP;
     let mut last = StateSample::ZERO;
     for k in 0..1500 {
@@ -341,9 +347,7 @@ fn the_recovery_integral_starts_afresh_at_a_new_move() {
         seq: last.seq + 1,
         ..last
     };
-    let out = c.compute(&same);
-    assert!(out.flags & torque_flags::RECOVERING != 0);
-    assert_ne!(out.tau, fresh_answer(&same));
+    assert_ne!(recovery_answer(&mut c, &same), fresh_answer(&same));
     // The same state, but of the next move with another target: the torque is a fresh
     // recovery's; the old goal's integral is gone.
     let next = StateSample {
@@ -353,7 +357,5 @@ fn the_recovery_integral_starts_afresh_at_a_new_move() {
         seq: last.seq + 2,
         ..last
     };
-    let out = c.compute(&next);
-    assert!(out.flags & torque_flags::RECOVERING != 0);
-    assert_eq!(out.tau, fresh_answer(&next));
+    assert_eq!(recovery_answer(&mut c, &next), fresh_answer(&next));
 }
