@@ -3,6 +3,7 @@
 use std::process::ExitCode;
 
 use reach_shared::control::{AdaptConfig, Controller};
+use reach_shared::hold::StopCause;
 use reach_shared::model::Model;
 use reach_shared::runner::{MoveMetrics, PlantOptions};
 use reach_shared::scenario::Scenario;
@@ -61,14 +62,13 @@ pub fn print_table(moves: &[MoveMetrics]) {
             m.max_joint_speed,
             m.rest_ripple
         );
-        if m.lost {
+        if let Some(cause) = m.stopped_by() {
             println!(
                 "     ^ lost: the plant's protective stop ({}) braked the arm and the controller \
                  recovered it; the figures include the recovery",
-                if m.off_track {
-                    "the tip left its line"
-                } else {
-                    "a joint too fast"
+                match cause {
+                    StopCause::Track => "the tip left its line",
+                    StopCause::Speed => "a joint too fast",
                 }
             );
         }

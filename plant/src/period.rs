@@ -564,10 +564,10 @@ fn summarise(
             m.final_error * 1e3,
             m.overshoot * 1e3,
             m.duration_s,
-            match (m.lost, m.off_track) {
-                (false, _) => "",
-                (true, false) => "; lost (protective stop: joint speed)",
-                (true, true) => "; lost (protective stop: off track)",
+            match m.stopped_by() {
+                None => "",
+                Some(StopCause::Speed) => "; lost (protective stop: joint speed)",
+                Some(StopCause::Track) => "; lost (protective stop: off track)",
             }
         );
     }

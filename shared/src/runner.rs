@@ -287,6 +287,17 @@ pub struct MoveMetrics {
     pub off_track: bool,
 }
 
+impl MoveMetrics {
+    /// The monitor whose protective stop first caught this move, if it was lost.
+    pub fn stopped_by(&self) -> Option<StopCause> {
+        match (self.lost, self.off_track) {
+            (false, _) => None,
+            (true, false) => Some(StopCause::Speed),
+            (true, true) => Some(StopCause::Track),
+        }
+    }
+}
+
 /// Marks the moves that the protective stops `(move index, cause)` of a run caught as
 /// [`MoveMetrics::lost`], and as [`MoveMetrics::off_track`] when a move's first stop came from the
 /// track monitor. Indices past `moves` are ignored.

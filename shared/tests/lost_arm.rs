@@ -279,6 +279,8 @@ fn recovery_answer(c: &mut Controller, s: &StateSample) -> [f64; 3] {
 /// error then in m).
 fn recover_with(payload: f64, target: [f64; 3]) -> (Option<f64>, f64) {
     let (mut r, mut c) = recovery_setup(payload, target);
+    let off =
+        |s: &StateSample| glam::DVec3::from_array(s.tip).distance(glam::DVec3::from_array(target));
     let mut first = true;
     while let Some(mut s) = r.observe() {
         if first {
@@ -288,13 +290,11 @@ fn recover_with(payload: f64, target: [f64; 3]) -> (Option<f64>, f64) {
         }
         let out = c.compute(&s);
         if out.flags & torque_flags::RECOVERING == 0 {
-            let err = glam::DVec3::from_array(s.tip).distance(glam::DVec3::from_array(target));
-            return (Some(s.t), err);
+            return (Some(s.t), off(&s));
         }
         r.apply(out.tau, false);
         if s.t > 10.0 {
-            let err = glam::DVec3::from_array(s.tip).distance(glam::DVec3::from_array(target));
-            return (None, err);
+            return (None, off(&s));
         }
     }
     unreachable!("the move cannot end before it hands back or times out")
