@@ -3,8 +3,8 @@
 
 use std::collections::HashMap;
 
-use rand::SeedableRng;
 use rand::seq::index;
+use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use reach_shared::model::Model;
 use reach_shared::rbf::{DIM, OUT, RbfNetwork, RbfParams};
@@ -86,6 +86,63 @@ pub fn pick(n: usize, k: usize, seed: u64) -> Vec<usize> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut v = index::sample(&mut rng, n, k.min(n)).into_vec();
     v.sort_unstable();
+    v
+}
+
+/// Width of a [`pick_spread`] cell, in standard deviations of each input column.
+pub const SPREAD_CELL_SD: f64 = 2.0;
+
+/// `k` distinct row indices of `d` (sorted), seeded, drawn with a weight that falls with how
+/// crowded a row's neighbourhood is: `count^(−alpha)`, where `count` is the number of rows in
+/// its cell of a grid over the z-scored inputs ([`SPREAD_CELL_SD`] wide in every column).
+/// `alpha = 0` is a uniform draw; `alpha = 1` draws every occupied cell about equally.
+///
+/// Why: a uniform pick mirrors the density of the states visited, so a region the network
+/// visits rarely (the move starts near the yaw axis where R8e loses arms, docs/learning.md)
+/// gets a handful of rows in one fit and none in the next, and its hole comes and goes from
+/// round to round. The draw is weighted sampling without replacement by Efraimidis–Spirakis
+/// keys (`ln u / w`, the k largest), one pass over the rows and no crate for it.
+pub fn pick_spread(d: &Dataset, k: usize, seed: u64, alpha: f64) -> Vec<usize> {
+    let n = d.len();
+    let k = k.min(n);
+    if alpha == 0.0 || k == n {
+        return pick(n, k, seed);
+    }
+    let (mean, sd) = zscore(&d.x, DIM);
+    let cell = |r: &[f64]| -> [i32; DIM] {
+        core::array::from_fn(|i| ((r[i] - mean[i]) / (sd[i] * SPREAD_CELL_SD)).floor() as i32)
+    };
+    let cells: Vec<[i32; DIM]> = d.x.chunks_exact(DIM).map(cell).collect();
+    let mut count: HashMap<[i32; DIM], u32> = HashMap::new();
+    for c in &cells {
+        *count.entry(*c).or_insert(0) += 1;
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut keys: Vec<(f64, usize)> = cells
+        .iter()
+        .enumerate()
+        .map(|(i, c)| {
+            // u in (0, 1]: ln u is finite; the weight is count^(−alpha), so the key ln u / w is
+            // ln u · count^alpha.
+            let u = 1.0 - rng.random::<f64>();
+            (u.ln() * (count[c] as f64).powf(alpha), i)
+        })
+        .collect();
+    // The k largest keys (ties broken by index, so the draw is fully determined by the seed).
+    let by_key = |a: &(f64, usize), b: &(f64, usize)| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1));
+    if k < n {
+        keys.select_nth_unstable_by(k, by_key);
+    }
+    let mut v: Vec<usize> = keys[..k].iter().map(|&(_, i)| i).collect();
+    v.sort_unstable();
+    let mut sizes: Vec<u32> = count.values().copied().collect();
+    sizes.sort_unstable();
+    eprintln!(
+        "spread pick: {k} of {n} rows, alpha {alpha}, {} cells (rows per cell: median {}, max {})",
+        sizes.len(),
+        sizes[sizes.len() / 2],
+        sizes[sizes.len() - 1]
+    );
     v
 }
 

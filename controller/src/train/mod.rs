@@ -168,6 +168,10 @@ pub struct Overrides {
     /// payload dropped while the network is still adapted to it.
     #[arg(long)]
     pub dagger_release: bool,
+    /// Draw each refit's visited states with a weight count^(−ALPHA) by how crowded their
+    /// neighbourhood is (0: uniform, the shipped recipe; 1: every occupied cell about equally).
+    #[arg(long)]
+    pub dagger_spread: Option<f64>,
     /// Train rows per fit drawn from the first 0.2 s of moves from rest (0 = none).
     #[arg(long)]
     pub starts: Option<usize>,
@@ -214,6 +218,7 @@ impl Overrides {
         rc.dagger_max_speed = self.dagger_max_speed.unwrap_or(rc.dagger_max_speed);
         rc.dagger_eta = self.dagger_eta.unwrap_or(rc.dagger_eta);
         rc.dagger_release |= self.dagger_release;
+        rc.dagger_spread = self.dagger_spread.unwrap_or(rc.dagger_spread);
         rc.starts = self.starts.unwrap_or(rc.starts);
         rc.output_scale = self.output_scale.unwrap_or(rc.output_scale);
     }
@@ -263,6 +268,9 @@ pub struct RecipeConfig {
     pub dagger_eta: f64,
     /// Each loaded DAgger move goes on with a release (a free reach with the payload dropped).
     pub dagger_release: bool,
+    /// The weight exponent of the refits' draw of visited states ([`fit::pick_spread`]; 0 =
+    /// uniform).
+    pub dagger_spread: f64,
     /// Train rows per fit drawn from the first [`START_WINDOW_S`] of moves from rest (see
     /// [`start_pool_config`]); 0 = none.
     pub starts: usize,
@@ -315,6 +323,7 @@ pub fn recipe(r: Recipe, seed: u64) -> RecipeConfig {
             dagger_max_speed: 10.0,
             dagger_eta: validate::DAGGER_ETA,
             dagger_release: false,
+            dagger_spread: 0.0,
             starts: 0,
             output_scale: OutputScale::Train,
         },
@@ -350,6 +359,7 @@ pub fn recipe(r: Recipe, seed: u64) -> RecipeConfig {
             dagger_max_speed: 20.0,
             dagger_eta: validate::DAGGER_ETA,
             dagger_release: false,
+            dagger_spread: 0.0,
             // `--starts 2000` (variant K) fits the first 0.2 s of moves better but lost more
             // arms frozen on fresh seeded moves (docs/learning.md), so it stays off.
             starts: 0,
@@ -385,6 +395,9 @@ fn check_dagger(o: &Overrides) -> Result<(), ExitCode> {
         return Err(fail(
             "--dagger-max-speed must be a finite speed > 0 (rad/s)",
         ));
+    }
+    if o.dagger_spread.is_some_and(|a| !(0.0..=1.0).contains(&a)) {
+        return Err(fail("--dagger-spread must be a number from 0 to 1"));
     }
     Ok(())
 }
@@ -565,6 +578,9 @@ pub fn run_recipe(
     if rc.dagger_payload > 0 && rc.dagger_release {
         meta.insert("dagger_release".into(), "true".into());
     }
+    if rc.dagger_rounds > 0 && rc.dagger_spread != 0.0 {
+        meta.insert("dagger_spread".into(), rc.dagger_spread.to_string());
+    }
     if starts > 0 {
         meta.insert("recipe_starts".into(), starts.to_string());
         meta.insert("recipe_start_window_s".into(), START_WINDOW_S.to_string());
@@ -617,10 +633,11 @@ pub fn run_recipe(
             rc.fit.seed + round as u64,
         ));
         train.extend(&start_rows(rc.fit.seed + 901 + round as u64));
-        let new = agg.select(&fit::pick(
-            agg.len(),
+        let new = agg.select(&fit::pick_spread(
+            &agg,
             rc.fit.train_size - keep,
             rc.fit.seed + 77 + round as u64,
+            rc.dagger_spread,
         ));
         eprintln!(
             "dagger round {}: {} visited states labelled ({} aggregated), training on {} base ({} start rows) + {} visited",
@@ -786,6 +803,53 @@ mod tests {
         for bad in [0.0, -3.0, f64::NAN, f64::INFINITY] {
             assert!(!with(None, Some(bad)), "--dagger-max-speed {bad}");
         }
+        let spread = |a: f64| {
+            check_dagger(&Overrides {
+                dagger_spread: Some(a),
+                ..Overrides::default()
+            })
+            .is_ok()
+        };
+        assert!(spread(0.0) && spread(0.5) && spread(1.0));
+        for bad in [-0.1, 1.5, f64::NAN, f64::INFINITY] {
+            assert!(!spread(bad), "--dagger-spread {bad}");
+        }
+    }
+
+    /// The spread pick: distinct sorted rows, the same for a seed, a uniform pick at alpha 0,
+    /// and it takes rows from a sparse region far more often than a uniform pick does.
+    #[test]
+    fn the_spread_pick_favours_sparse_regions() {
+        // 9000 rows crowded at the origin and 1000 on a lattice over five columns (values 0–3),
+        // each in a cell of its own (the cells are 2 deviations, about 1.1 lattice steps, wide).
+        let mut d = Dataset::default();
+        for i in 0..10_000 {
+            let mut x = [0.0; reach_shared::rbf::DIM];
+            if i % 10 == 0 {
+                let j = i / 10;
+                for (c, v) in x.iter_mut().take(5).enumerate() {
+                    *v = ((j >> (2 * c)) & 3) as f64;
+                }
+            }
+            d.push(&x, &[0.0; reach_shared::rbf::OUT]);
+        }
+        let sparse = |v: &[usize]| v.iter().filter(|&&i| i % 10 == 0).count();
+        let a = fit::pick_spread(&d, 500, 7, 1.0);
+        assert_eq!(a, fit::pick_spread(&d, 500, 7, 1.0));
+        assert_eq!(a.len(), 500);
+        assert!(a.windows(2).all(|w| w[0] < w[1]), "distinct and sorted");
+        assert_eq!(
+            fit::pick_spread(&d, 500, 7, 0.0),
+            fit::pick(d.len(), 500, 7)
+        );
+        let uniform = sparse(&fit::pick(d.len(), 500, 7));
+        assert!(
+            (25..=80).contains(&uniform),
+            "uniform: {uniform} of 500 sparse"
+        );
+        // At alpha 1 the crowded cell weighs as one row against the lattice's 999 cells.
+        assert!(sparse(&a) > 400, "spread: {} of 500 sparse", sparse(&a));
+        assert_eq!(fit::pick_spread(&d, 20_000, 7, 0.5).len(), d.len());
     }
 
     /// The shipped recipe fits tubes in Nm; a relative --epsilon or --epsilon-end replaces
