@@ -92,36 +92,58 @@ pub fn pick(n: usize, k: usize, seed: u64) -> Vec<usize> {
 /// Width of a [`pick_spread`] cell, in standard deviations of each input column.
 pub const SPREAD_CELL_SD: f64 = 2.0;
 
-/// `k` distinct row indices of `d` (sorted), seeded, drawn with a weight that falls with how
-/// crowded a row's neighbourhood is: `count^(−alpha)`, where `count` is the number of rows in
-/// its cell of a grid over the z-scored inputs ([`SPREAD_CELL_SD`] wide in every column).
-/// `alpha = 0` is a uniform draw; `alpha = 1` draws every occupied cell about equally.
+/// `k` distinct row indices of `d` (sorted), seeded. The rows near the end of a move (tip
+/// error below [`END_RADIUS_M`]) keep their uniform share, drawn uniformly. The others are drawn
+/// with a weight that falls with how crowded a row's neighbourhood is: `count^(−alpha)`, where
+/// `count` is the number of those rows in its cell of a grid over their z-scored inputs
+/// ([`SPREAD_CELL_SD`] wide in every column). `alpha = 0` is a uniform draw of all rows;
+/// `alpha = 1` draws every occupied cell about equally.
 ///
 /// Why: a uniform pick mirrors the density of the states visited, so a region the network
 /// visits rarely (the move starts near the yaw axis where R8e loses arms, docs/learning.md)
 /// gets a handful of rows in one fit and none in the next, and its hole comes and goes from
-/// round to round. The draw is weighted sampling without replacement by Efraimidis–Spirakis
-/// keys (`ln u / w`, the k largest), one pass over the rows and no crate for it.
+/// round to round. The rows near the end are kept out of the weighting because they are the
+/// densest cells by far, and they set the final error: a first version that weighted them too
+/// (session 20) fitted 19k centers of 20k rows and ended the moves 3× farther off. The draw
+/// is weighted sampling without replacement by Efraimidis–Spirakis keys (`ln u / w`, the k
+/// largest), one pass over the rows and no crate for it.
 pub fn pick_spread(d: &Dataset, k: usize, seed: u64, alpha: f64) -> Vec<usize> {
     let n = d.len();
     let k = k.min(n);
     if alpha == 0.0 || k == n {
         return pick(n, k, seed);
     }
-    let (mean, sd) = zscore(&d.x, DIM);
-    let cell = |r: &[f64]| -> [i32; DIM] {
-        core::array::from_fn(|i| ((r[i] - mean[i]) / (sd[i] * SPREAD_CELL_SD)).floor() as i32)
-    };
-    let cells: Vec<[i32; DIM]> = d.x.chunks_exact(DIM).map(cell).collect();
+    let (end, moving): (Vec<usize>, Vec<usize>) = (0..n).partition(|&i| {
+        super::data::speed_and_error(&d.x[i * DIM..(i + 1) * DIM]).1 < END_RADIUS_M
+    });
+    let k_end = ((k as f64 * end.len() as f64 / n as f64).round() as usize).min(end.len());
+    let k_moving = (k - k_end).min(moving.len());
+    let mut v: Vec<usize> = pick(end.len(), k_end, seed)
+        .into_iter()
+        .map(|j| end[j])
+        .collect();
+    // The z-score of the moving rows' inputs.
+    let rows = || moving.iter().map(|&i| &d.x[i * DIM..(i + 1) * DIM]);
+    let m = moving.len().max(1) as f64;
+    let mean: [f64; DIM] = core::array::from_fn(|c| rows().map(|r| r[c]).sum::<f64>() / m);
+    let sd: [f64; DIM] = core::array::from_fn(|c| {
+        let var = rows().map(|r| (r[c] - mean[c]).powi(2)).sum::<f64>() / m;
+        if var.sqrt() > 1e-12 { var.sqrt() } else { 1.0 }
+    });
+    let cells: Vec<[i32; DIM]> = rows()
+        .map(|r| {
+            core::array::from_fn(|c| ((r[c] - mean[c]) / (sd[c] * SPREAD_CELL_SD)).floor() as i32)
+        })
+        .collect();
     let mut count: HashMap<[i32; DIM], u32> = HashMap::new();
     for c in &cells {
         *count.entry(*c).or_insert(0) += 1;
     }
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5eed_5eed);
     let mut keys: Vec<(f64, usize)> = cells
         .iter()
-        .enumerate()
-        .map(|(i, c)| {
+        .zip(&moving)
+        .map(|(c, &i)| {
             // u in (0, 1]: ln u is finite; the weight is count^(−alpha), so the key ln u / w is
             // ln u · count^alpha.
             let u = 1.0 - rng.random::<f64>();
@@ -130,18 +152,19 @@ pub fn pick_spread(d: &Dataset, k: usize, seed: u64, alpha: f64) -> Vec<usize> {
         .collect();
     // The k largest keys (ties broken by index, so the draw is fully determined by the seed).
     let by_key = |a: &(f64, usize), b: &(f64, usize)| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1));
-    if k < n {
-        keys.select_nth_unstable_by(k, by_key);
+    if k_moving < keys.len() {
+        keys.select_nth_unstable_by(k_moving, by_key);
     }
-    let mut v: Vec<usize> = keys[..k].iter().map(|&(_, i)| i).collect();
+    v.extend(keys[..k_moving].iter().map(|&(_, i)| i));
     v.sort_unstable();
     let mut sizes: Vec<u32> = count.values().copied().collect();
     sizes.sort_unstable();
     eprintln!(
-        "spread pick: {k} of {n} rows, alpha {alpha}, {} cells (rows per cell: median {}, max {})",
+        "spread pick: {k} of {n} rows ({k_end} of {} near the end, uniform), alpha {alpha}, {} cells of the others (rows per cell: median {}, max {})",
+        end.len(),
         sizes.len(),
-        sizes[sizes.len() / 2],
-        sizes[sizes.len() - 1]
+        sizes.get(sizes.len() / 2).copied().unwrap_or(0),
+        sizes.last().copied().unwrap_or(0)
     );
     v
 }

@@ -817,14 +817,19 @@ mod tests {
     }
 
     /// The spread pick: distinct sorted rows, the same for a seed, a uniform pick at alpha 0,
-    /// and it takes rows from a sparse region far more often than a uniform pick does.
+    /// the rows near the end of a move at their uniform share, and the others taken from a
+    /// sparse region far more often than a uniform pick takes them.
     #[test]
     fn the_spread_pick_favours_sparse_regions() {
-        // 9000 rows crowded at the origin and 1000 on a lattice over five columns (values 0–3),
-        // each in a cell of its own (the cells are 2 deviations, about 1.1 lattice steps, wide).
+        // Of 10 000 rows, 2000 at rest on the target (e = 0), 7000 crowded at one moving state
+        // and 1000 on a lattice over five columns (values 0–3), each in a cell of its own (the
+        // cells are 2 deviations, about 1.1 lattice steps, wide).
         let mut d = Dataset::default();
         for i in 0..10_000 {
             let mut x = [0.0; reach_shared::rbf::DIM];
+            if i % 5 != 1 {
+                x[6] = 0.3;
+            }
             if i % 10 == 0 {
                 let j = i / 10;
                 for (c, v) in x.iter_mut().take(5).enumerate() {
@@ -834,6 +839,7 @@ mod tests {
             d.push(&x, &[0.0; reach_shared::rbf::OUT]);
         }
         let sparse = |v: &[usize]| v.iter().filter(|&&i| i % 10 == 0).count();
+        let at_end = |v: &[usize]| v.iter().filter(|&&i| i % 5 == 1).count();
         let a = fit::pick_spread(&d, 500, 7, 1.0);
         assert_eq!(a, fit::pick_spread(&d, 500, 7, 1.0));
         assert_eq!(a.len(), 500);
@@ -842,13 +848,14 @@ mod tests {
             fit::pick_spread(&d, 500, 7, 0.0),
             fit::pick(d.len(), 500, 7)
         );
+        assert_eq!(at_end(&a), 100, "the rows at rest keep their share");
         let uniform = sparse(&fit::pick(d.len(), 500, 7));
         assert!(
             (25..=80).contains(&uniform),
             "uniform: {uniform} of 500 sparse"
         );
         // At alpha 1 the crowded cell weighs as one row against the lattice's 999 cells.
-        assert!(sparse(&a) > 400, "spread: {} of 500 sparse", sparse(&a));
+        assert!(sparse(&a) > 350, "spread: {} of 400 sparse", sparse(&a));
         assert_eq!(fit::pick_spread(&d, 20_000, 7, 0.5).len(), d.len());
     }
 
