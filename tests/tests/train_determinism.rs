@@ -87,6 +87,8 @@ fn train_is_bit_for_bit_repeatable_across_thread_counts() {
         ("--dagger-eta", "1.25e-4"),
         // Long moves from rest near the yaw axis.
         ("--dagger-axis", "2"),
+        // The uniform draw of visited states instead of the recipe's spread draw.
+        ("--dagger-spread", "0"),
     ] {
         let one = run("1", "one.safetensors", &[flag, value]);
         let two = run("2", "two.safetensors", &[flag, value]);

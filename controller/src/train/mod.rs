@@ -169,7 +169,8 @@ pub struct Overrides {
     #[arg(long)]
     pub dagger_release: bool,
     /// Draw each refit's visited states with a weight count^(−ALPHA) by how crowded their
-    /// neighbourhood is (0: uniform, the shipped recipe; 1: every occupied cell about equally).
+    /// neighbourhood is (0: uniform; 1: every occupied cell about equally; the shipped recipe:
+    /// 0.5).
     #[arg(long)]
     pub dagger_spread: Option<f64>,
     /// Train rows per fit drawn from the first 0.2 s of moves from rest (0 = none).
@@ -327,13 +328,16 @@ pub fn recipe(r: Recipe, seed: u64) -> RecipeConfig {
             starts: 0,
             output_scale: OutputScale::Train,
         },
-        // The shipped recipe (docs/learning.md, variant R8): samples spread over 25× more moves
-        // than the paper's, wide kernels (γ = 0.02) on 20k picks, and eight DAgger rounds with
+        // The shipped recipe (docs/learning.md, variant R10): samples spread over 25× more moves
+        // than the paper's, wide kernels (γ = 0.02) on 20k picks, and six DAgger rounds with
         // 200 extra long moves each (the ones the network lost) and 200 moves carrying 0–2 kg
         // with the network adapting (variant J), episodes cut at the protective-stop speed
         // (20 rad/s) rather than at 10 rad/s, where the lost moves went. The ε-tubes are fixed
         // in Nm per joint (R3/R8): about J's final tubes for joints 1 and 2, a 3× narrower one
-        // for the elbow, whose error dominated the frozen end error.
+        // for the elbow, whose error dominated the frozen end error. Each refit draws its
+        // visited states spread over the input space (`fit::pick_spread`, A = 0.5): R8e's
+        // recipe with that draw stopped no arm in the four in-process soak hours that R8e's
+        // stopped 10 times in, at round 6 (R10; rounds 7 and 8 were not run).
         Recipe::Default => RecipeConfig {
             generation: GenConfig {
                 samples: 1_000_000,
@@ -350,7 +354,7 @@ pub fn recipe(r: Recipe, seed: u64) -> RecipeConfig {
                 epsilon_nm: Some([0.030, 0.063, 0.010]),
                 ..FitConfig::default()
             },
-            dagger_rounds: 8,
+            dagger_rounds: 6,
             dagger_moves: 600,
             dagger_stride: 20,
             dagger_long: 200,
@@ -359,7 +363,7 @@ pub fn recipe(r: Recipe, seed: u64) -> RecipeConfig {
             dagger_max_speed: 20.0,
             dagger_eta: validate::DAGGER_ETA,
             dagger_release: false,
-            dagger_spread: 0.0,
+            dagger_spread: 0.5,
             // `--starts 2000` (variant K) fits the first 0.2 s of moves better but lost more
             // arms frozen on fresh seeded moves (docs/learning.md), so it stays off.
             starts: 0,
@@ -578,7 +582,9 @@ pub fn run_recipe(
     if rc.dagger_payload > 0 && rc.dagger_release {
         meta.insert("dagger_release".into(), "true".into());
     }
-    if rc.dagger_rounds > 0 && rc.dagger_spread != 0.0 {
+    // Recorded whatever the round count, so that round K of a run holds the bytes of a K-round
+    // recipe (round 0 included); not at 0, so that the uniform draw writes the bytes it did.
+    if rc.dagger_spread != 0.0 {
         meta.insert("dagger_spread".into(), rc.dagger_spread.to_string());
     }
     if starts > 0 {
