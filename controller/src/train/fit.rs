@@ -38,6 +38,11 @@ pub struct FitConfig {
 /// The rows that `FitConfig::epsilon_end` applies to: tip error below this, m.
 pub const END_RADIUS_M: f64 = 0.01;
 
+/// A row (x) near the end of its move: tip error below [`END_RADIUS_M`].
+pub fn near_end(x: &[f64]) -> bool {
+    super::data::speed_and_error(x).1 < END_RADIUS_M
+}
+
 impl Default for FitConfig {
     fn default() -> Self {
         FitConfig {
@@ -57,16 +62,24 @@ impl Default for FitConfig {
 
 /// Mean and standard deviation per column (a zero deviation becomes 1).
 pub fn zscore(v: &[f64], cols: usize) -> (Vec<f64>, Vec<f64>) {
-    let n = v.len() / cols;
+    zscore_rows(v.chunks_exact(cols), cols)
+}
+
+/// [`zscore`] over any rows of `cols` values (in their order), e.g. a subset of a dataset's.
+pub fn zscore_rows<'a, I>(rows: I, cols: usize) -> (Vec<f64>, Vec<f64>)
+where
+    I: Iterator<Item = &'a [f64]> + Clone,
+{
+    let n = rows.clone().count();
     let mut mean = vec![0.0; cols];
     let mut var = vec![0.0; cols];
-    for r in v.chunks_exact(cols) {
+    for r in rows.clone() {
         for (m, x) in mean.iter_mut().zip(r) {
             *m += x;
         }
     }
     mean.iter_mut().for_each(|m| *m /= n as f64);
-    for r in v.chunks_exact(cols) {
+    for r in rows {
         for ((s, x), m) in var.iter_mut().zip(r).zip(&mean) {
             *s += (x - m) * (x - m);
         }
@@ -113,24 +126,18 @@ pub fn pick_spread(d: &Dataset, k: usize, seed: u64, alpha: f64) -> Vec<usize> {
     if alpha == 0.0 || k == n {
         return pick(n, k, seed);
     }
-    let (end, moving): (Vec<usize>, Vec<usize>) = (0..n).partition(|&i| {
-        super::data::speed_and_error(&d.x[i * DIM..(i + 1) * DIM]).1 < END_RADIUS_M
-    });
+    let (end, moving): (Vec<usize>, Vec<usize>) =
+        (0..n).partition(|&i| near_end(&d.x[i * DIM..(i + 1) * DIM]));
     let k_end = ((k as f64 * end.len() as f64 / n as f64).round() as usize).min(end.len());
     let k_moving = (k - k_end).min(moving.len());
     let mut v: Vec<usize> = pick(end.len(), k_end, seed)
         .into_iter()
         .map(|j| end[j])
         .collect();
-    // The z-score of the moving rows' inputs.
-    let rows = || moving.iter().map(|&i| &d.x[i * DIM..(i + 1) * DIM]);
-    let m = moving.len().max(1) as f64;
-    let mean: [f64; DIM] = core::array::from_fn(|c| rows().map(|r| r[c]).sum::<f64>() / m);
-    let sd: [f64; DIM] = core::array::from_fn(|c| {
-        let var = rows().map(|r| (r[c] - mean[c]).powi(2)).sum::<f64>() / m;
-        if var.sqrt() > 1e-12 { var.sqrt() } else { 1.0 }
-    });
-    let cells: Vec<[i32; DIM]> = rows()
+    // The grid over the moving rows' z-scored inputs.
+    let rows = moving.iter().map(|&i| &d.x[i * DIM..(i + 1) * DIM]);
+    let (mean, sd) = zscore_rows(rows.clone(), DIM);
+    let cells: Vec<[i32; DIM]> = rows
         .map(|r| {
             core::array::from_fn(|c| ((r[c] - mean[c]) / (sd[c] * SPREAD_CELL_SD)).floor() as i32)
         })
@@ -219,13 +226,7 @@ pub fn fit(train: &Dataset, cfg: &FitConfig, meta: HashMap<String, String>) -> F
             let eps: Vec<f64> = train
                 .x
                 .chunks_exact(DIM)
-                .map(|r| {
-                    if super::data::speed_and_error(r).1 < END_RADIUS_M {
-                        end
-                    } else {
-                        cfg.epsilon
-                    }
-                })
+                .map(|r| if near_end(r) { end } else { cfg.epsilon })
                 .collect();
             reach_svr::fit_three_with_eps(&xn, DIM, ys, &p, &eps)
         }
