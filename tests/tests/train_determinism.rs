@@ -82,6 +82,10 @@ fn train_is_bit_for_bit_repeatable_across_thread_counts() {
         ("--epsilon-end", "0.002"),
         ("--output-scale", "base"),
         ("--epsilon-nm", "0.3,0.3,0.05"),
+        // The recipe's tubes in Nm narrowed near the end of a move.
+        ("--end-tube", "0.5"),
+        // A larger box for the rows near the end of a move.
+        ("--end-c", "1000"),
         // The loaded DAgger moves adapting at the rate of the models up to R8 instead of the
         // recipe's (the service's) rate.
         ("--dagger-eta", "1.25e-4"),

@@ -33,6 +33,16 @@ pub struct FitConfig {
     /// scale): the end error a joint's static torque error causes differs by joint (the
     /// elbow's is the largest, docs/learning.md). Not combined with `epsilon_end`.
     pub epsilon_nm: Option<[f64; OUT]>,
+    /// A factor on the tube of the rows near the end of a move ([`near_end`]), whichever tube
+    /// the fit has (`epsilon` or `epsilon_nm`); `None`: 1. The static fit at rest sets the
+    /// frozen end error, and a tube narrowed everywhere spends the network on the transients
+    /// (docs/learning.md). Not combined with `epsilon_end`.
+    pub end_tube: Option<f64>,
+    /// The box constraint C of the rows near the end of a move ([`near_end`]) instead of `c`;
+    /// `None`: `c`. At the recipe's C = 100 the box, not the tube, binds the static fit
+    /// (docs/learning.md), and a larger C everywhere changes the transients too. Not combined
+    /// with `epsilon_end` or `end_tube`.
+    pub end_c: Option<f64>,
 }
 
 /// The rows that `FitConfig::epsilon_end` applies to: tip error below this, m.
@@ -56,6 +66,8 @@ impl Default for FitConfig {
             epsilon_end: None,
             output_norm: None,
             epsilon_nm: None,
+            end_tube: None,
+            end_c: None,
         }
     }
 }
@@ -218,17 +230,44 @@ pub fn fit(train: &Dataset, cfg: &FitConfig, meta: HashMap<String, String>) -> F
     let eps_out: Option<[f64; OUT]> = cfg
         .epsilon_nm
         .map(|e| core::array::from_fn(|o| e[o] / os[o]));
-    let f = match (cfg.epsilon_end, eps_out) {
-        (None, None) => reach_svr::fit_three(&xn, DIM, ys, &p),
-        (None, Some(e)) => reach_svr::fit_three_with_output_eps(&xn, DIM, ys, &p, e),
-        (Some(_), Some(_)) => panic!("epsilon_nm and epsilon_end cannot be combined"),
-        (Some(end), None) => {
-            let eps: Vec<f64> = train
-                .x
-                .chunks_exact(DIM)
-                .map(|r| if near_end(r) { end } else { cfg.epsilon })
-                .collect();
-            reach_svr::fit_three_with_eps(&xn, DIM, ys, &p, &eps)
+    let f = if let Some(c_end) = cfg.end_c {
+        assert!(
+            cfg.epsilon_end.is_none() && cfg.end_tube.is_none(),
+            "end_c cannot be combined with epsilon_end or end_tube"
+        );
+        let tube = eps_out.unwrap_or([cfg.epsilon; OUT]);
+        let c_rows: Vec<f64> = train
+            .x
+            .chunks_exact(DIM)
+            .map(|r| if near_end(r) { c_end } else { cfg.c })
+            .collect();
+        reach_svr::fit_three_with_row_c(&xn, DIM, ys, &p, tube, &c_rows)
+    } else if let Some(k) = cfg.end_tube {
+        assert!(
+            cfg.epsilon_end.is_none(),
+            "end_tube and epsilon_end cannot be combined"
+        );
+        let tube = eps_out.unwrap_or([cfg.epsilon; OUT]);
+        let end: Vec<bool> = train.x.chunks_exact(DIM).map(near_end).collect();
+        let rows: [Vec<f64>; OUT] = core::array::from_fn(|o| {
+            let t = tube[o];
+            end.iter().map(|&e| if e { k * t } else { t }).collect()
+        });
+        let rows = [&rows[0][..], &rows[1][..], &rows[2][..]];
+        reach_svr::fit_three_with_row_output_eps(&xn, DIM, ys, &p, rows)
+    } else {
+        match (cfg.epsilon_end, eps_out) {
+            (None, None) => reach_svr::fit_three(&xn, DIM, ys, &p),
+            (None, Some(e)) => reach_svr::fit_three_with_output_eps(&xn, DIM, ys, &p, e),
+            (Some(_), Some(_)) => panic!("epsilon_nm and epsilon_end cannot be combined"),
+            (Some(end), None) => {
+                let eps: Vec<f64> = train
+                    .x
+                    .chunks_exact(DIM)
+                    .map(|r| if near_end(r) { end } else { cfg.epsilon })
+                    .collect();
+                reach_svr::fit_three_with_eps(&xn, DIM, ys, &p, &eps)
+            }
         }
     };
     let seconds = t.elapsed().as_secs_f64();
@@ -256,6 +295,14 @@ pub fn fit(train: &Dataset, cfg: &FitConfig, meta: HashMap<String, String>) -> F
         // As the option is written: "A,B,C" (Nm per joint).
         let v: Vec<String> = nm.iter().map(f64::to_string).collect();
         metadata.insert("epsilon_nm".into(), v.join(","));
+    }
+    if let Some(c) = cfg.end_c {
+        metadata.insert("end_c".into(), c.to_string());
+        metadata.insert("epsilon_end_radius_m".into(), END_RADIUS_M.to_string());
+    }
+    if let Some(k) = cfg.end_tube {
+        metadata.insert("end_tube".into(), k.to_string());
+        metadata.insert("epsilon_end_radius_m".into(), END_RADIUS_M.to_string());
     }
     if let Some(end) = cfg.epsilon_end {
         metadata.insert("epsilon_end".into(), end.to_string());

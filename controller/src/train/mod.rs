@@ -59,6 +59,14 @@ pub struct FitArgs {
     /// The ε-tube per joint in Nm instead of --epsilon (three values: --epsilon-nm 0.03,0.06,0.01).
     #[arg(long, value_delimiter = ',')]
     pub epsilon_nm: Option<Vec<f64>>,
+    /// A factor (> 0) on the tube of the rows near the end of a move (tip error below 1 cm),
+    /// with --epsilon or --epsilon-nm; 0.5 fits the static states twice as tightly.
+    #[arg(long)]
+    pub end_tube: Option<f64>,
+    /// The box constraint C (> 0) of the rows near the end of a move (tip error below 1 cm)
+    /// instead of --c.
+    #[arg(long)]
+    pub end_c: Option<f64>,
     /// Box constraint C of the SVR.
     #[arg(long, default_value_t = 100.0)]
     pub c: f64,
@@ -141,6 +149,14 @@ pub struct Overrides {
     /// The ε-tube per joint in Nm instead of --epsilon (three values: --epsilon-nm 0.03,0.06,0.01).
     #[arg(long, value_delimiter = ',')]
     pub epsilon_nm: Option<Vec<f64>>,
+    /// A factor (> 0) on every fit's tube for the rows near the end of a move (tip error below
+    /// 1 cm); 1 = the tube of the other rows.
+    #[arg(long)]
+    pub end_tube: Option<f64>,
+    /// The box constraint C (> 0) of every fit's rows near the end of a move (tip error below
+    /// 1 cm) instead of --c.
+    #[arg(long)]
+    pub end_c: Option<f64>,
     /// DAgger rounds, moves per round, and recording stride.
     #[arg(long)]
     pub dagger_rounds: Option<usize>,
@@ -204,6 +220,8 @@ impl Overrides {
         f.epsilon = self.epsilon.unwrap_or(f.epsilon);
         f.c = self.c.unwrap_or(f.c);
         f.epsilon_end = self.epsilon_end.or(f.epsilon_end);
+        f.end_tube = self.end_tube.or(f.end_tube);
+        f.end_c = self.end_c.or(f.end_c);
         // A relative ε given on the command line replaces the recipe's tubes in Nm (the two
         // cannot be combined); an explicit --epsilon-nm is set by train_main from
         // check_epsilon_nm's checked tubes.
@@ -387,6 +405,30 @@ fn check_epsilon_end(e: Option<f64>) -> Result<(), ExitCode> {
     }
 }
 
+/// `--end-tube` of `fit` and `train`: absent, or a finite factor > 0, and not with
+/// `--epsilon-end` (both set the tube of the rows near the end).
+fn check_end_tube(k: Option<f64>, end: Option<f64>) -> Result<(), ExitCode> {
+    match k {
+        Some(k) if !(k > 0.0 && k.is_finite()) => {
+            Err(fail("--end-tube must be a finite factor > 0"))
+        }
+        Some(_) if end.is_some() => Err(fail("--end-tube and --epsilon-end cannot be combined")),
+        _ => Ok(()),
+    }
+}
+
+/// `--end-c` of `fit` and `train`: absent, or a finite C > 0, and not with `--epsilon-end` or
+/// `--end-tube` (one change to the rows near the end at a time).
+fn check_end_c(c: Option<f64>, end: Option<f64>, tube: Option<f64>) -> Result<(), ExitCode> {
+    match c {
+        Some(c) if !(c > 0.0 && c.is_finite()) => Err(fail("--end-c must be a finite C > 0")),
+        Some(_) if end.is_some() || tube.is_some() => Err(fail(
+            "--end-c cannot be combined with --epsilon-end or --end-tube",
+        )),
+        _ => Ok(()),
+    }
+}
+
 /// `--dagger-eta` (a finite rate >= 0; 0 freezes the loaded DAgger moves) and
 /// `--dagger-max-speed` (a finite speed > 0) of `train`.
 fn check_dagger(o: &Overrides) -> Result<(), ExitCode> {
@@ -498,6 +540,12 @@ pub fn fit_main(a: FitArgs) -> ExitCode {
     if let Err(e) = check_epsilon_end(a.epsilon_end) {
         return e;
     }
+    if let Err(e) = check_end_tube(a.end_tube, a.epsilon_end) {
+        return e;
+    }
+    if let Err(e) = check_end_c(a.end_c, a.epsilon_end, a.end_tube) {
+        return e;
+    }
     let epsilon_nm = match check_epsilon_nm(a.epsilon_nm.as_deref(), a.epsilon_end) {
         Ok(t) => t,
         Err(e) => return e,
@@ -510,6 +558,8 @@ pub fn fit_main(a: FitArgs) -> ExitCode {
         seed: a.seed,
         epsilon_end: a.epsilon_end,
         epsilon_nm,
+        end_tube: a.end_tube,
+        end_c: a.end_c,
         ..FitConfig::default()
     };
     let idx = fit::pick(d.len(), a.train_size, a.seed);
@@ -716,6 +766,12 @@ pub fn train_main(a: TrainArgs) -> ExitCode {
     if let Err(e) = check_epsilon_end(rc.fit.epsilon_end) {
         return e;
     }
+    if let Err(e) = check_end_tube(rc.fit.end_tube, rc.fit.epsilon_end) {
+        return e;
+    }
+    if let Err(e) = check_end_c(rc.fit.end_c, rc.fit.epsilon_end, rc.fit.end_tube) {
+        return e;
+    }
     match check_epsilon_nm(a.over.epsilon_nm.as_deref(), rc.fit.epsilon_end) {
         Ok(t) => rc.fit.epsilon_nm = t.or(rc.fit.epsilon_nm),
         Err(e) => return e,
@@ -892,6 +948,128 @@ mod tests {
         });
         assert_eq!((f.epsilon_nm, f.epsilon_end), (None, Some(0.001)));
         assert_eq!(recipe(Recipe::Paper, 1).fit.epsilon_nm, None);
+    }
+
+    /// `--end-tube K` narrows the tube of the rows near the end of a move only: K = 1 is the
+    /// plain fit's network (the metadata apart), K < 1 fits those rows more tightly with the
+    /// same tube, in Nm, elsewhere; and the option is checked.
+    #[test]
+    fn the_end_tube_narrows_the_fit_near_the_end_only() {
+        // Few samples end no move (each move of the generator has its share of them).
+        let all = data::generate(&GenConfig {
+            samples: 20_000,
+            seed: 5,
+            stride: 25,
+            ..GenConfig::default()
+        });
+        let d = all.select(&fit::pick(all.len(), 2500, 5));
+        let end: Vec<usize> = (0..d.len())
+            .filter(|&i| fit::near_end(&d.row(i).0))
+            .collect();
+        let moving: Vec<usize> = (0..d.len())
+            .filter(|&i| !fit::near_end(&d.row(i).0))
+            .collect();
+        assert!(
+            end.len() > 50 && moving.len() > 50,
+            "{} / {}",
+            end.len(),
+            moving.len()
+        );
+        let cfg = FitConfig {
+            train_size: d.len(),
+            gamma: 0.05,
+            epsilon_nm: Some([0.3, 0.3, 0.05]),
+            ..FitConfig::default()
+        };
+        let with = |k: Option<f64>| {
+            fit::fit(
+                &d,
+                &FitConfig {
+                    end_tube: k,
+                    ..cfg.clone()
+                },
+                HashMap::new(),
+            )
+            .model
+        };
+        let (plain, one, half) = (with(None), with(Some(1.0)), with(Some(0.25)));
+        assert_eq!(plain.params, one.params);
+        assert_eq!(one.metadata.get("end_tube").map(String::as_str), Some("1"));
+        assert!(!plain.metadata.contains_key("end_tube"));
+        assert_eq!(half.params.output_scale, plain.params.output_scale);
+        assert!(half.params.centers.len() > plain.params.centers.len());
+        let err = |m: &Model, rows: &[usize]| fit::rmse(&mut m.network(), &d.select(rows));
+        let (a, b) = (err(&plain, &end), err(&half, &end));
+        for o in 0..3 {
+            assert!(
+                b[o] < a[o],
+                "joint {o} near the end: RMSE {} vs {} Nm",
+                b[o],
+                a[o]
+            );
+        }
+        let fail = |k: f64, e: Option<f64>| check_end_tube(Some(k), e).is_err();
+        assert!(fail(0.0, None) && fail(-1.0, None) && fail(f64::NAN, None));
+        assert!(fail(0.5, Some(0.002)) && !fail(0.5, None));
+        assert!(check_end_tube(None, Some(0.002)).is_ok());
+    }
+
+    /// `--end-c C` raises the box of the rows near the end of a move only: C = the fit's C is
+    /// the plain fit's network (the metadata apart), a larger C fits those rows more tightly
+    /// where the box bound them; and the option is checked.
+    #[test]
+    fn the_end_c_loosens_the_box_near_the_end_only() {
+        let all = data::generate(&GenConfig {
+            samples: 20_000,
+            seed: 6,
+            stride: 25,
+            ..GenConfig::default()
+        });
+        let d = all.select(&fit::pick(all.len(), 2500, 6));
+        let end: Vec<usize> = (0..d.len())
+            .filter(|&i| fit::near_end(&d.row(i).0))
+            .collect();
+        assert!(end.len() > 50, "{} rows near the end", end.len());
+        // A small C, so that the box binds the rows near the end.
+        let cfg = FitConfig {
+            train_size: d.len(),
+            gamma: 0.05,
+            c: 1.0,
+            epsilon_nm: Some([0.01, 0.01, 0.005]),
+            ..FitConfig::default()
+        };
+        let with = |c: Option<f64>| {
+            fit::fit(
+                &d,
+                &FitConfig {
+                    end_c: c,
+                    ..cfg.clone()
+                },
+                HashMap::new(),
+            )
+            .model
+        };
+        let (plain, same, raised) = (with(None), with(Some(1.0)), with(Some(100.0)));
+        assert_eq!(plain.params, same.params);
+        assert_eq!(
+            raised.metadata.get("end_c").map(String::as_str),
+            Some("100")
+        );
+        assert!(!plain.metadata.contains_key("end_c"));
+        let err = |m: &Model| fit::rmse(&mut m.network(), &d.select(&end));
+        let (a, b) = (err(&plain), err(&raised));
+        for o in 0..3 {
+            assert!(
+                b[o] < a[o],
+                "joint {o} near the end: RMSE {} vs {} Nm",
+                b[o],
+                a[o]
+            );
+        }
+        let fail = |c: f64, e: Option<f64>, t: Option<f64>| check_end_c(Some(c), e, t).is_err();
+        assert!(fail(0.0, None, None) && fail(f64::INFINITY, None, None));
+        assert!(fail(300.0, Some(0.002), None) && fail(300.0, None, Some(0.5)));
+        assert!(!fail(300.0, None, None) && check_end_c(None, None, Some(0.5)).is_ok());
     }
 
     /// Share of rows still far (‖e‖ > 0.1 m) from the target.

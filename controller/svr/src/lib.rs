@@ -185,7 +185,7 @@ pub fn fit_one(x: &[f64], d: usize, y: &[f64], p: &SvrParams) -> SvrSolution {
         running: &running,
         threads: rayon::current_num_threads(),
     };
-    solution(smo::solve(&cache, y, None, &settings(p), &par))
+    solution(smo::solve(&cache, y, None, None, &settings(p), &par))
 }
 
 /// Trains three outputs sharing `x` and returns them merged as one RBF
@@ -196,7 +196,7 @@ pub fn fit_one(x: &[f64], d: usize, y: &[f64], p: &SvrParams) -> SvrSolution {
 /// # Panics
 /// On inconsistent shapes, non-finite inputs or invalid parameters.
 pub fn fit_three(x: &[f64], d: usize, y: [&[f64]; 3], p: &SvrParams) -> RbfFit {
-    fit_three_impl(x, d, y, p, None, [p.epsilon; 3])
+    fit_three_impl(x, d, y, p, None, [p.epsilon; 3], None)
 }
 
 /// [`fit_three`] with its own tube half-width per output (`p.epsilon` is not used): the
@@ -218,7 +218,7 @@ pub fn fit_three_with_output_eps(
         eps.iter().all(|e| e.is_finite() && *e >= 0.0),
         "the per-output epsilons must be finite and non-negative"
     );
-    fit_three_impl(x, d, y, p, None, eps)
+    fit_three_impl(x, d, y, p, None, eps, None)
 }
 
 /// [`fit_three`] with a tube half-width per row: row `i` costs nothing while its prediction
@@ -240,7 +240,60 @@ pub fn fit_three_with_eps(
         eps_rows.iter().all(|e| e.is_finite() && *e >= 0.0),
         "eps_rows must be finite and non-negative"
     );
-    fit_three_impl(x, d, y, p, Some(eps_rows), [p.epsilon; 3])
+    fit_three_impl(x, d, y, p, Some([eps_rows; 3]), [p.epsilon; 3], None)
+}
+
+/// [`fit_three`] with a tube half-width per row *and* output: row `i` of output `o` costs
+/// nothing while its prediction is within `eps[o][i]` of its target (`p.epsilon` is not used).
+/// Each output is [`fit_three_with_eps`]'s per-row fit with its own rows' tubes, so with
+/// `eps == [e; 3]` the solution is bit-identical to `fit_three_with_eps(.., e)`. Used to narrow
+/// the per-joint tubes (in Nm, [`fit_three_with_output_eps`]) only where the end accuracy is
+/// decided: the states near the end of a move (docs/learning.md).
+///
+/// # Panics
+/// As [`fit_three`], and if an `eps[o]` is not one finite, non-negative value per row.
+pub fn fit_three_with_row_output_eps(
+    x: &[f64],
+    d: usize,
+    y: [&[f64]; 3],
+    p: &SvrParams,
+    eps: [&[f64]; 3],
+) -> RbfFit {
+    assert!(
+        eps.iter()
+            .flat_map(|e| e.iter())
+            .all(|e| e.is_finite() && *e >= 0.0),
+        "the per-row epsilons must be finite and non-negative"
+    );
+    fit_three_impl(x, d, y, p, Some(eps), [p.epsilon; 3], None)
+}
+
+/// [`fit_three_with_output_eps`] with a box constraint per row: `β_i = α_i − α*_i` of row `i`
+/// is bounded by `c_rows[i]` instead of `p.c` (LIBSVM's weighted C: the two-variable update
+/// clips each variable at its own bound), on all three outputs. With every `c_rows[i] == p.c`
+/// the solution is bit-identical to [`fit_three_with_output_eps`]'s. Used to let the static fit
+/// at the end of a move leave the box that binds it at the recipe's C, while the transients
+/// keep theirs (docs/learning.md).
+///
+/// # Panics
+/// As [`fit_three_with_output_eps`], and if `c_rows` is not one finite value > 0 per row.
+pub fn fit_three_with_row_c(
+    x: &[f64],
+    d: usize,
+    y: [&[f64]; 3],
+    p: &SvrParams,
+    eps: [f64; 3],
+    c_rows: &[f64],
+) -> RbfFit {
+    assert!(
+        eps.iter().all(|e| e.is_finite() && *e >= 0.0),
+        "the per-output epsilons must be finite and non-negative"
+    );
+    assert!(
+        c_rows.iter().all(|c| c.is_finite() && *c > 0.0),
+        "c_rows must be finite and positive"
+    );
+    fit_three_impl(x, d, y, p, None, eps, Some(c_rows))
 }
 
 fn fit_three_impl(
@@ -248,11 +301,15 @@ fn fit_three_impl(
     d: usize,
     y: [&[f64]; 3],
     p: &SvrParams,
-    eps_rows: Option<&[f64]>,
+    eps_rows: Option<[&[f64]; 3]>,
     eps_out: [f64; 3],
+    c_rows: Option<&[f64]>,
 ) -> RbfFit {
     let n = check(x, d, p);
-    if let Some(e) = eps_rows {
+    if let Some(c) = c_rows {
+        assert_eq!(c.len(), n, "c_rows must have one value per row of x");
+    }
+    for e in eps_rows.iter().flatten() {
         assert_eq!(e.len(), n, "eps_rows must have one value per row of x");
     }
     for yo in y {
@@ -274,10 +331,12 @@ fn fit_three_impl(
         let handles: Vec<_> = y
             .iter()
             .zip(&settings_out)
-            .map(|(yo, s)| {
+            .enumerate()
+            .map(|(k, (yo, s))| {
                 let (cache, par, running) = (&cache, &par, &running);
+                let rows = eps_rows.map(|e| e[k]);
                 scope.spawn(move || {
-                    let o = smo::solve(cache, yo, eps_rows, s, par);
+                    let o = smo::solve(cache, yo, rows, c_rows, s, par);
                     running.fetch_sub(1, Ordering::Relaxed);
                     o
                 })
@@ -366,6 +425,7 @@ mod tests {
                     &cache,
                     &ds.y[1],
                     None,
+                    None,
                     &smo::Settings {
                         rows,
                         ..settings(&p)
@@ -400,7 +460,7 @@ mod tests {
                 path,
                 ..settings(&p)
             };
-            let o = smo::solve(&cache, &ds.y[0], None, &s, &par);
+            let o = smo::solve(&cache, &ds.y[0], None, None, &s, &par);
             if let Some(f) = &first {
                 assert_eq!(f.coef, o.coef, "{path:?}");
                 assert_eq!(f.bias, o.bias);

@@ -75,7 +75,9 @@ struct Var {
 struct Smo<'a> {
     n: usize,
     active: usize,
-    c: f64,
+    /// The box constraint C of each point, in solver order (one value for every point unless
+    /// the caller passed per-row bounds).
+    c: Vec<f64>,
     /// ε of each point, in solver order (one value for every point unless the caller
     /// passed per-row tubes).
     eps: Vec<f64>,
@@ -142,11 +144,13 @@ pub(crate) struct Settings {
 }
 
 /// Solves one output. `eps_rows`: the tube half-width of each row (original order), or
-/// `None` for `s.epsilon` everywhere.
+/// `None` for `s.epsilon` everywhere; `c_rows`: the box constraint of each row, or `None` for
+/// `s.c` everywhere.
 pub(crate) fn solve(
     cache: &RowCache,
     y: &[f64],
     eps_rows: Option<&[f64]>,
+    c_rows: Option<&[f64]>,
     s: &Settings,
     par: &Par<'_>,
 ) -> Outcome {
@@ -154,6 +158,9 @@ pub(crate) fn solve(
     assert_eq!(y.len(), n, "y must have one value per row of x");
     if let Some(e) = eps_rows {
         assert_eq!(e.len(), n, "eps_rows must have one value per row of x");
+    }
+    if let Some(c) = c_rows {
+        assert_eq!(c.len(), n, "c_rows must have one value per row of x");
     }
     if n == 0 {
         return Outcome {
@@ -166,7 +173,10 @@ pub(crate) fn solve(
     let mut smo = Smo {
         n,
         active: n,
-        c: s.c,
+        c: match c_rows {
+            Some(c) => c.to_vec(),
+            None => vec![s.c; n],
+        },
         eps: match eps_rows {
             Some(e) => e.to_vec(),
             None => vec![s.epsilon; n],
@@ -212,7 +222,7 @@ pub(crate) fn solve(
 
 impl Smo<'_> {
     fn set_offsets(&mut self, k: usize) {
-        let (a, b, c, e) = (self.ap[k], self.an[k], self.c, self.eps[k]);
+        let (a, b, c, e) = (self.ap[k], self.an[k], self.c[k], self.eps[k]);
         self.uoff[k] = if b > 0.0 {
             e
         } else if a < c {
@@ -321,6 +331,7 @@ impl Smo<'_> {
             &mut self.an,
             &mut self.y,
             &mut self.eps,
+            &mut self.c,
             &mut self.uoff,
             &mut self.loff,
         ] {
@@ -418,7 +429,9 @@ impl Smo<'_> {
 
     /// LIBSVM's two-variable update; returns the next arg-max over `I_up`.
     fn update(&mut self, (i, j, ki): (Var, Var, Option<Row>)) -> (f64, usize, f64) {
-        let c = self.c;
+        // LIBSVM's clipping with a bound per variable (C_i, C_j); with C_i == C_j every branch
+        // is the one-C update, bit for bit.
+        let (ci, cj) = (self.c[i.pos], self.c[j.pos]);
         let same = j.pos == i.pos;
         let kj = match &ki {
             Some(r) if same => Some(r.clone()),
@@ -454,15 +467,14 @@ impl Smo<'_> {
                 ai = 0.0;
                 aj = -diff;
             }
-            if diff > 0.0 {
-                // C_i − C_j = 0
-                if ai > c {
-                    ai = c;
-                    aj = c - diff;
+            if diff > ci - cj {
+                if ai > ci {
+                    ai = ci;
+                    aj = ci - diff;
                 }
-            } else if aj > c {
-                aj = c;
-                ai = c + diff;
+            } else if aj > cj {
+                aj = cj;
+                ai = cj + diff;
             }
         } else {
             let mut quad = 1.0 + 1.0 - 2.0 * qij;
@@ -473,27 +485,27 @@ impl Smo<'_> {
             let sum = ai + aj;
             ai -= delta;
             aj += delta;
-            if sum > c {
-                if ai > c {
-                    ai = c;
-                    aj = sum - c;
+            if sum > ci {
+                if ai > ci {
+                    ai = ci;
+                    aj = sum - ci;
                 }
             } else if aj < 0.0 {
                 aj = 0.0;
                 ai = sum;
             }
-            if sum > c {
-                if aj > c {
-                    aj = c;
-                    ai = sum - c;
+            if sum > cj {
+                if aj > cj {
+                    aj = cj;
+                    ai = sum - cj;
                 }
             } else if ai < 0.0 {
                 ai = 0.0;
                 aj = sum;
             }
         }
-        let was_upper_i = old_ai >= c;
-        let was_upper_j = old_aj >= c;
+        let was_upper_i = old_ai >= ci;
+        let was_upper_j = old_aj >= cj;
         self.set_alpha(i, ai);
         self.set_alpha(j, aj);
         self.set_offsets(i.pos);
@@ -521,9 +533,9 @@ impl Smo<'_> {
             kjs,
             dj,
         );
-        for (v, was, now, row, use_j) in [
-            (i, was_upper_i, ai >= c, &ki, false),
-            (j, was_upper_j, aj >= c, &kj, !same),
+        for (v, was, now, row, use_j, c) in [
+            (i, was_upper_i, ai >= ci, &ki, false, ci),
+            (j, was_upper_j, aj >= cj, &kj, !same, cj),
         ] {
             if was != now {
                 let s = if now { c } else { -c };
@@ -551,7 +563,7 @@ impl Smo<'_> {
     }
 
     fn be_shrunk(&self, k: usize, g1: f64, g2: f64) -> bool {
-        let (f, e, c) = (self.f[k], self.eps[k], self.c);
+        let (f, e, c) = (self.f[k], self.eps[k], self.c[k]);
         let plus = if self.ap[k] >= c {
             -f - e > g1
         } else if self.ap[k] <= 0.0 {
@@ -587,7 +599,7 @@ impl Smo<'_> {
 
     /// Free part of `β` at position `k` (0 when both variables are at bounds).
     fn beta_free(&self, k: usize) -> f64 {
-        let c = self.c;
+        let c = self.c[k];
         let free = |a: f64| if a > 0.0 && a < c { a } else { 0.0 };
         free(self.ap[k]) - free(self.an[k])
     }
@@ -656,11 +668,10 @@ impl Smo<'_> {
     }
 
     fn rho(&self) -> f64 {
-        let c = self.c;
         let (mut ub, mut lb, mut sum, mut nfree) = (INF, -INF, 0.0, 0usize);
         debug_assert_eq!(self.active, self.n);
         for k in 0..self.n {
-            let (f, e) = (self.f[k], self.eps[k]);
+            let (f, e, c) = (self.f[k], self.eps[k], self.c[k]);
             // α (y = +1): yG = F + ε.
             let yg = f + e;
             if self.ap[k] >= c {

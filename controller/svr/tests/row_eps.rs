@@ -1,11 +1,13 @@
 //! Per-row tubes (`fit_three_with_eps`): the same solution as `fit_three` when every row has
 //! the same ε, the KKT conditions of the per-row dual at the solution, and a tighter fit
 //! where the tube is narrower. Per-output tubes (`fit_three_with_output_eps`): each output is
-//! the plain fit at its own ε.
+//! the plain fit at its own ε. Tubes per row and output (`fit_three_with_row_output_eps`):
+//! each output is the per-row fit with its own rows' tubes.
 
 use reach_svr::synth::arm_like;
 use reach_svr::{
-    SvrParams, fit_one, fit_three, fit_three_with_eps, fit_three_with_output_eps, predict,
+    SvrParams, fit_one, fit_three, fit_three_with_eps, fit_three_with_output_eps,
+    fit_three_with_row_output_eps, predict,
 };
 
 #[test]
@@ -110,4 +112,34 @@ fn row_tubes_meet_the_kkt_conditions_and_tighten_the_fit() {
         tight_row < 0.5 * tight_wide,
         "narrow-tube rows: squared error {tight_row} with their tube, {tight_wide} without"
     );
+}
+
+#[test]
+fn row_and_output_tubes_are_per_row_fits_per_output() {
+    let n = 900;
+    let ds = arm_like(n, 10, 8, 0.01);
+    let p = SvrParams::default();
+    let rows = |narrow: f64| -> Vec<f64> {
+        (0..n)
+            .map(|i| if i % 4 == 0 { narrow } else { p.epsilon })
+            .collect()
+    };
+    let (e0, e2) = (rows(p.epsilon / 2.0), rows(p.epsilon / 8.0));
+    // The same rows' tubes on every output: the per-row fit, bit for bit.
+    let same = fit_three_with_row_output_eps(&ds.x, ds.d, ds.ys(), &p, [&e0, &e0, &e0]);
+    let a = fit_three_with_eps(&ds.x, ds.d, ds.ys(), &p, &e0);
+    assert_eq!(same.support, a.support);
+    assert_eq!(same.weights, a.weights);
+    assert_eq!(same.per_output, a.per_output);
+    // Different tubes per output: output 0 as above, output 2 the per-row fit at its own.
+    let plain = vec![p.epsilon; n];
+    let b = fit_three_with_row_output_eps(&ds.x, ds.d, ds.ys(), &p, [&e0, &plain, &e2]);
+    let c = fit_three_with_eps(&ds.x, ds.d, ds.ys(), &p, &e2);
+    assert_eq!(b.per_output[0], a.per_output[0]);
+    assert_eq!(
+        b.per_output[1],
+        fit_three(&ds.x, ds.d, ds.ys(), &p).per_output[1]
+    );
+    assert_eq!(b.per_output[2], c.per_output[2]);
+    assert_ne!(b.per_output[2], a.per_output[2]);
 }
