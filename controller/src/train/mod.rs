@@ -950,31 +950,36 @@ mod tests {
         assert_eq!(recipe(Recipe::Paper, 1).fit.epsilon_nm, None);
     }
 
+    /// 2500 teacher rows (seeded) and those of them near the end of a move. Few samples end no
+    /// move (each move of the generator has its share of them), hence the draw from 20 000.
+    fn rows_and_end_rows(seed: u64) -> (Dataset, Vec<usize>) {
+        let all = data::generate(&GenConfig {
+            samples: 20_000,
+            seed,
+            stride: 25,
+            ..GenConfig::default()
+        });
+        let d = all.select(&fit::pick(all.len(), 2500, seed));
+        let end: Vec<usize> = (0..d.len())
+            .filter(|&i| fit::near_end(&d.row(i).0))
+            .collect();
+        assert!(end.len() > 50, "{} rows near the end", end.len());
+        (d, end)
+    }
+
+    /// The model of `cfg` on `d` and its train RMSE per joint on the rows `end`.
+    fn fit_and_end_rmse(d: &Dataset, cfg: FitConfig, end: &[usize]) -> (Model, [f64; 3]) {
+        let model = fit::fit(d, &cfg, HashMap::new()).model;
+        let rmse = fit::rmse(&mut model.network(), &d.select(end));
+        (model, rmse)
+    }
+
     /// `--end-tube K` narrows the tube of the rows near the end of a move only: K = 1 is the
     /// plain fit's network (the metadata apart), K < 1 fits those rows more tightly with the
     /// same tube, in Nm, elsewhere; and the option is checked.
     #[test]
     fn the_end_tube_narrows_the_fit_near_the_end_only() {
-        // Few samples end no move (each move of the generator has its share of them).
-        let all = data::generate(&GenConfig {
-            samples: 20_000,
-            seed: 5,
-            stride: 25,
-            ..GenConfig::default()
-        });
-        let d = all.select(&fit::pick(all.len(), 2500, 5));
-        let end: Vec<usize> = (0..d.len())
-            .filter(|&i| fit::near_end(&d.row(i).0))
-            .collect();
-        let moving: Vec<usize> = (0..d.len())
-            .filter(|&i| !fit::near_end(&d.row(i).0))
-            .collect();
-        assert!(
-            end.len() > 50 && moving.len() > 50,
-            "{} / {}",
-            end.len(),
-            moving.len()
-        );
+        let (d, end) = rows_and_end_rows(5);
         let cfg = FitConfig {
             train_size: d.len(),
             gamma: 0.05,
@@ -982,24 +987,18 @@ mod tests {
             ..FitConfig::default()
         };
         let with = |k: Option<f64>| {
-            fit::fit(
-                &d,
-                &FitConfig {
-                    end_tube: k,
-                    ..cfg.clone()
-                },
-                HashMap::new(),
-            )
-            .model
+            let c = FitConfig {
+                end_tube: k,
+                ..cfg.clone()
+            };
+            fit_and_end_rmse(&d, c, &end)
         };
-        let (plain, one, half) = (with(None), with(Some(1.0)), with(Some(0.25)));
+        let ((plain, a), (one, _), (narrow, b)) = (with(None), with(Some(1.0)), with(Some(0.25)));
         assert_eq!(plain.params, one.params);
         assert_eq!(one.metadata.get("end_tube").map(String::as_str), Some("1"));
         assert!(!plain.metadata.contains_key("end_tube"));
-        assert_eq!(half.params.output_scale, plain.params.output_scale);
-        assert!(half.params.centers.len() > plain.params.centers.len());
-        let err = |m: &Model, rows: &[usize]| fit::rmse(&mut m.network(), &d.select(rows));
-        let (a, b) = (err(&plain, &end), err(&half, &end));
+        assert_eq!(narrow.params.output_scale, plain.params.output_scale);
+        assert!(narrow.params.centers.len() > plain.params.centers.len());
         for o in 0..3 {
             assert!(
                 b[o] < a[o],
@@ -1019,17 +1018,7 @@ mod tests {
     /// where the box bound them; and the option is checked.
     #[test]
     fn the_end_c_loosens_the_box_near_the_end_only() {
-        let all = data::generate(&GenConfig {
-            samples: 20_000,
-            seed: 6,
-            stride: 25,
-            ..GenConfig::default()
-        });
-        let d = all.select(&fit::pick(all.len(), 2500, 6));
-        let end: Vec<usize> = (0..d.len())
-            .filter(|&i| fit::near_end(&d.row(i).0))
-            .collect();
-        assert!(end.len() > 50, "{} rows near the end", end.len());
+        let (d, end) = rows_and_end_rows(6);
         // A small C, so that the box binds the rows near the end.
         let cfg = FitConfig {
             train_size: d.len(),
@@ -1039,25 +1028,19 @@ mod tests {
             ..FitConfig::default()
         };
         let with = |c: Option<f64>| {
-            fit::fit(
-                &d,
-                &FitConfig {
-                    end_c: c,
-                    ..cfg.clone()
-                },
-                HashMap::new(),
-            )
-            .model
+            let f = FitConfig {
+                end_c: c,
+                ..cfg.clone()
+            };
+            fit_and_end_rmse(&d, f, &end)
         };
-        let (plain, same, raised) = (with(None), with(Some(1.0)), with(Some(100.0)));
+        let ((plain, a), (same, _), (raised, b)) = (with(None), with(Some(1.0)), with(Some(100.0)));
         assert_eq!(plain.params, same.params);
         assert_eq!(
             raised.metadata.get("end_c").map(String::as_str),
             Some("100")
         );
         assert!(!plain.metadata.contains_key("end_c"));
-        let err = |m: &Model| fit::rmse(&mut m.network(), &d.select(&end));
-        let (a, b) = (err(&plain), err(&raised));
         for o in 0..3 {
             assert!(
                 b[o] < a[o],
