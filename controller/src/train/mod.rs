@@ -186,7 +186,7 @@ pub struct Overrides {
     pub dagger_release: bool,
     /// Draw each refit's visited states with a weight count^(−ALPHA) by how crowded their
     /// neighbourhood is (0: uniform; 1: every occupied cell about equally; the shipped recipe:
-    /// 0.5).
+    /// 0.25).
     #[arg(long)]
     pub dagger_spread: Option<f64>,
     /// Train rows per fit drawn from the first 0.2 s of moves from rest (0 = none).
@@ -346,16 +346,17 @@ pub fn recipe(r: Recipe, seed: u64) -> RecipeConfig {
             starts: 0,
             output_scale: OutputScale::Train,
         },
-        // The shipped recipe (docs/learning.md, variant R10): samples spread over 25× more moves
+        // The shipped recipe (docs/learning.md, variant R11): samples spread over 25× more moves
         // than the paper's, wide kernels (γ = 0.02) on 20k picks, and six DAgger rounds with
         // 200 extra long moves each (the ones the network lost) and 200 moves carrying 0–2 kg
         // with the network adapting (variant J), episodes cut at the protective-stop speed
         // (20 rad/s) rather than at 10 rad/s, where the lost moves went. The ε-tubes are fixed
         // in Nm per joint (R3/R8): about J's final tubes for joints 1 and 2, a 3× narrower one
         // for the elbow, whose error dominated the frozen end error. Each refit draws its
-        // visited states spread over the input space (`fit::pick_spread`, A = 0.5): R8e's
-        // recipe with that draw stopped no arm in the four in-process soak hours that R8e's
-        // stopped 10 times in, at round 6 (R10; rounds 7 and 8 were not run).
+        // visited states spread over the input space (`fit::pick_spread`, A = 0.25): R8e's
+        // recipe with that draw at A = 0.5 stopped no arm in the four in-process soak hours
+        // that R8e's stopped 10 times in, at round 6 (R10), but ended less accurately frozen;
+        // at A = 0.25 (R11) the end is R8e's again and the paths R10's.
         Recipe::Default => RecipeConfig {
             generation: GenConfig {
                 samples: 1_000_000,
@@ -381,7 +382,7 @@ pub fn recipe(r: Recipe, seed: u64) -> RecipeConfig {
             dagger_max_speed: 20.0,
             dagger_eta: validate::DAGGER_ETA,
             dagger_release: false,
-            dagger_spread: 0.5,
+            dagger_spread: 0.25,
             // `--starts 2000` (variant K) fits the first 0.2 s of moves better but lost more
             // arms frozen on fresh seeded moves (docs/learning.md), so it stays off.
             starts: 0,
