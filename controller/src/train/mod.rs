@@ -975,6 +975,18 @@ mod tests {
         (model, rmse)
     }
 
+    /// Every joint's RMSE near the end is lower with the option (`b`) than without (`a`).
+    fn assert_tighter_near_the_end(a: [f64; 3], b: [f64; 3]) {
+        for o in 0..3 {
+            assert!(
+                b[o] < a[o],
+                "joint {o} near the end: RMSE {} vs {} Nm",
+                b[o],
+                a[o]
+            );
+        }
+    }
+
     /// `--end-tube K` narrows the tube of the rows near the end of a move only: K = 1 is the
     /// plain fit's network (the metadata apart), K < 1 fits those rows more tightly with the
     /// same tube, in Nm, elsewhere; and the option is checked.
@@ -1000,14 +1012,7 @@ mod tests {
         assert!(!plain.metadata.contains_key("end_tube"));
         assert_eq!(narrow.params.output_scale, plain.params.output_scale);
         assert!(narrow.params.centers.len() > plain.params.centers.len());
-        for o in 0..3 {
-            assert!(
-                b[o] < a[o],
-                "joint {o} near the end: RMSE {} vs {} Nm",
-                b[o],
-                a[o]
-            );
-        }
+        assert_tighter_near_the_end(a, b);
         let fail = |k: f64, e: Option<f64>| check_end_tube(Some(k), e).is_err();
         assert!(fail(0.0, None) && fail(-1.0, None) && fail(f64::NAN, None));
         assert!(fail(0.5, Some(0.002)) && !fail(0.5, None));
@@ -1042,14 +1047,7 @@ mod tests {
             Some("100")
         );
         assert!(!plain.metadata.contains_key("end_c"));
-        for o in 0..3 {
-            assert!(
-                b[o] < a[o],
-                "joint {o} near the end: RMSE {} vs {} Nm",
-                b[o],
-                a[o]
-            );
-        }
+        assert_tighter_near_the_end(a, b);
         let fail = |c: f64, e: Option<f64>, t: Option<f64>| check_end_c(Some(c), e, t).is_err();
         assert!(fail(0.0, None, None) && fail(f64::INFINITY, None, None));
         assert!(fail(300.0, Some(0.002), None) && fail(300.0, None, Some(0.5)));

@@ -214,10 +214,7 @@ pub fn fit_three_with_output_eps(
     p: &SvrParams,
     eps: [f64; 3],
 ) -> RbfFit {
-    assert!(
-        eps.iter().all(|e| e.is_finite() && *e >= 0.0),
-        "the per-output epsilons must be finite and non-negative"
-    );
+    check_output_eps(&eps);
     fit_three_impl(x, d, y, p, None, eps, None)
 }
 
@@ -285,15 +282,19 @@ pub fn fit_three_with_row_c(
     eps: [f64; 3],
     c_rows: &[f64],
 ) -> RbfFit {
-    assert!(
-        eps.iter().all(|e| e.is_finite() && *e >= 0.0),
-        "the per-output epsilons must be finite and non-negative"
-    );
+    check_output_eps(&eps);
     assert!(
         c_rows.iter().all(|c| c.is_finite() && *c > 0.0),
         "c_rows must be finite and positive"
     );
     fit_three_impl(x, d, y, p, None, eps, Some(c_rows))
+}
+
+fn check_output_eps(eps: &[f64; 3]) {
+    assert!(
+        eps.iter().all(|e| e.is_finite() && *e >= 0.0),
+        "the per-output epsilons must be finite and non-negative"
+    );
 }
 
 fn fit_three_impl(
