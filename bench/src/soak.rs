@@ -19,7 +19,7 @@ use serde_json::{Value, json};
 mod monitor;
 mod plan;
 
-use monitor::{Heartbeats, LogTail, rss_kib};
+use monitor::{Heartbeats, LogTail, cpu_steal_ms, rss_kib};
 use plan::Role;
 
 /// `--max-rest-ripple-nm` without sensor noise, Nm (see the flag).
@@ -289,6 +289,10 @@ struct CycleRecord {
     out_of_order: u64,
     rss_plant_kib: u64,
     rss_controller_kib: u64,
+    /// CPU time stolen from this machine by its hypervisor during the cycle, ms, summed over
+    /// the CPUs (`/proc/stat`; null where it has no steal column): misses in a cycle with a
+    /// large steal are the host's stall, not the daemons'.
+    steal_ms: Option<u64>,
 }
 
 #[derive(Debug, Clone, serde::Serialize)]
@@ -550,6 +554,8 @@ fn run(a: &SoakArgs) -> Result<bool, String> {
     let mut rss: Vec<(f64, u64, u64)> = Vec::new();
     let mut next_rss = Instant::now();
     let mut last = (0u64, 0u64, 0u64, 0u64, 0u64); // misses, overruns, rejected, lost, ooo
+    let steal_start = cpu_steal_ms();
+    let mut last_steal = steal_start;
     let mut interrupted = false;
     let mut early_exit: Option<String> = None;
     let deadline = started + Duration::from_secs_f64(a.duration);
@@ -588,6 +594,9 @@ fn run(a: &SoakArgs) -> Result<bool, String> {
                         .filter(|p| p.index as usize == cp.pick_move);
                     let sc = &plan.scenario.moves;
                     let (rp, rc) = rss.last().map_or((0, 0), |r| (r.1, r.2));
+                    let steal = cpu_steal_ms();
+                    let steal_ms = steal.zip(last_steal).map(|(s, l)| s.saturating_sub(l));
+                    last_steal = steal;
                     let rec = CycleRecord {
                         cycle,
                         t_s: t_end,
@@ -611,6 +620,7 @@ fn run(a: &SoakArgs) -> Result<bool, String> {
                         out_of_order: now.4 - last.4,
                         rss_plant_kib: rp,
                         rss_controller_kib: rc,
+                        steal_ms,
                     };
                     last = now;
                     cycle_speed = 0.0;
@@ -618,7 +628,8 @@ fn run(a: &SoakArgs) -> Result<bool, String> {
                         println!(
                             "cycle {:>5}  t {:>8.1} s  load {:.2} kg  wp {}  pick {:>7.3} mm{}  \
                              place {:>7.3} mm{}  peak {:>4.1} rad/s  ripple {:.1e} Nm  misses +{}  \
-                             overruns +{}  lost +{}  rss plant {:.2} MiB  controller {:.2} MiB",
+                             overruns +{}  lost +{}  steal +{} ms  rss plant {:.2} MiB  \
+                             controller {:.2} MiB",
                             rec.cycle,
                             rec.t_s,
                             rec.payload_kg,
@@ -636,6 +647,7 @@ fn run(a: &SoakArgs) -> Result<bool, String> {
                             rec.misses,
                             rec.overruns,
                             rec.lost + rec.out_of_order,
+                            rec.steal_ms.map_or("?".to_string(), |s| s.to_string()),
                             rec.rss_plant_kib as f64 / 1024.0,
                             rec.rss_controller_kib as f64 / 1024.0
                         );
@@ -676,6 +688,9 @@ fn run(a: &SoakArgs) -> Result<bool, String> {
         std::thread::sleep(Duration::from_millis(50));
     }
     let wall_s = started.elapsed().as_secs_f64();
+    let steal_total_ms = cpu_steal_ms()
+        .zip(steal_start)
+        .map(|(s, l)| s.saturating_sub(l));
 
     // Stop: SIGTERM to the plant (it flushes its log, writes its summary and sends LAST, on
     // which the controller exits).
@@ -895,7 +910,11 @@ fn run(a: &SoakArgs) -> Result<bool, String> {
             u(&csum, "late_states"),
             u(&csum, "late_answers"),
             u(&csum, "skipped")
-        ),
+        ) + &steal_total_ms.map_or(String::new(), |s| {
+            format!(
+                "; CPU time stolen by the hypervisor during the run {s} ms (per cycle: `steal_ms`)"
+            )
+        }),
     );
     let pass = checks.iter().all(|c| c.pass);
 
@@ -931,6 +950,7 @@ fn run(a: &SoakArgs) -> Result<bool, String> {
         "pick_timeouts": cycles.iter().filter(|c| c.pick_timed_out).count(),
         "samples": u(&psum, "samples"),
         "misses": misses,
+        "vm_steal_ms": steal_total_ms,
         "max_consecutive_misses": u(&psum, "max_consecutive_misses"),
         "safe_holds": u(&psum, "safe_holds"),
         "protective_stops": stops,
@@ -1000,7 +1020,18 @@ fn run(a: &SoakArgs) -> Result<bool, String> {
 
 #[cfg(test)]
 mod tests {
+    use super::monitor::parse_cpu_steal_ticks;
     use super::parse_duration;
+
+    #[test]
+    fn steal_is_the_eighth_number_of_the_cpu_line() {
+        let stat = "cpu  227525 33501 12443 46231 374 0 188 466 0 0\n\
+                    cpu0 111344 17537 6822 24367 91 0 84 226 0 0\n";
+        assert_eq!(parse_cpu_steal_ticks(stat), Some(466));
+        // An old kernel's line without the steal column, and no cpu line at all.
+        assert_eq!(parse_cpu_steal_ticks("cpu  1 2 3 4 5 6 7\n"), None);
+        assert_eq!(parse_cpu_steal_ticks("intr 5\n"), None);
+    }
 
     #[test]
     fn durations() {

@@ -19,6 +19,27 @@ pub fn rss_kib(pid: u32) -> Option<u64> {
     line.split_whitespace().nth(1)?.parse().ok()
 }
 
+/// The CPU time the hypervisor gave to others while this machine's CPUs wanted to run (the
+/// `steal` column of `/proc/stat`'s `cpu` line, summed over every CPU), in clock ticks: a VM's
+/// stall shows here, and a soak's deadline misses in a cycle with a large steal are the host's,
+/// not the daemons'.
+pub fn parse_cpu_steal_ticks(stat: &str) -> Option<u64> {
+    let line = stat.lines().find(|l| l.starts_with("cpu "))?;
+    // cpu user nice system idle iowait irq softirq steal ...
+    line.split_whitespace().nth(8)?.parse().ok()
+}
+
+/// [`parse_cpu_steal_ticks`] of this machine, in ms; `None` where `/proc/stat` has no steal
+/// column (not Linux, or a kernel without it).
+pub fn cpu_steal_ms() -> Option<u64> {
+    let text = std::fs::read_to_string("/proc/stat").ok()?;
+    let ticks = parse_cpu_steal_ticks(&text)?;
+    // SAFETY: sysconf only reads a configuration value; it has no memory-safety preconditions.
+    let hz = unsafe { libc::sysconf(libc::_SC_CLK_TCK) };
+    let hz = if hz > 0 { hz as u64 } else { 100 };
+    Some(ticks * 1000 / hz)
+}
+
 /// Reads the plant's CSV log as it grows and checks that row k holds t = k / rate_hz.
 pub struct LogTail {
     file: File,
