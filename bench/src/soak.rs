@@ -19,7 +19,7 @@ use serde_json::{Value, json};
 mod monitor;
 mod plan;
 
-use monitor::{Heartbeats, LogTail, cpu_steal_ms, rss_kib};
+use monitor::{Heartbeats, LogTail, StealClock, rss_kib};
 use plan::Role;
 
 /// `--max-rest-ripple-nm` without sensor noise, Nm (see the flag).
@@ -554,8 +554,7 @@ fn run(a: &SoakArgs) -> Result<bool, String> {
     let mut rss: Vec<(f64, u64, u64)> = Vec::new();
     let mut next_rss = Instant::now();
     let mut last = (0u64, 0u64, 0u64, 0u64, 0u64); // misses, overruns, rejected, lost, ooo
-    let steal_start = cpu_steal_ms();
-    let mut last_steal = steal_start;
+    let steal = StealClock::start();
     let mut interrupted = false;
     let mut early_exit: Option<String> = None;
     let deadline = started + Duration::from_secs_f64(a.duration);
@@ -594,9 +593,6 @@ fn run(a: &SoakArgs) -> Result<bool, String> {
                         .filter(|p| p.index as usize == cp.pick_move);
                     let sc = &plan.scenario.moves;
                     let (rp, rc) = rss.last().map_or((0, 0), |r| (r.1, r.2));
-                    let steal = cpu_steal_ms();
-                    let steal_ms = steal.zip(last_steal).map(|(s, l)| s.saturating_sub(l));
-                    last_steal = steal;
                     let rec = CycleRecord {
                         cycle,
                         t_s: t_end,
@@ -620,7 +616,7 @@ fn run(a: &SoakArgs) -> Result<bool, String> {
                         out_of_order: now.4 - last.4,
                         rss_plant_kib: rp,
                         rss_controller_kib: rc,
-                        steal_ms,
+                        steal_ms: steal.lap(),
                     };
                     last = now;
                     cycle_speed = 0.0;
@@ -688,9 +684,7 @@ fn run(a: &SoakArgs) -> Result<bool, String> {
         std::thread::sleep(Duration::from_millis(50));
     }
     let wall_s = started.elapsed().as_secs_f64();
-    let steal_total_ms = cpu_steal_ms()
-        .zip(steal_start)
-        .map(|(s, l)| s.saturating_sub(l));
+    let steal_total_ms = steal.total();
 
     // Stop: SIGTERM to the plant (it flushes its log, writes its summary and sends LAST, on
     // which the controller exits).
@@ -1020,18 +1014,7 @@ fn run(a: &SoakArgs) -> Result<bool, String> {
 
 #[cfg(test)]
 mod tests {
-    use super::monitor::parse_cpu_steal_ticks;
     use super::parse_duration;
-
-    #[test]
-    fn steal_is_the_eighth_number_of_the_cpu_line() {
-        let stat = "cpu  227525 33501 12443 46231 374 0 188 466 0 0\n\
-                    cpu0 111344 17537 6822 24367 91 0 84 226 0 0\n";
-        assert_eq!(parse_cpu_steal_ticks(stat), Some(466));
-        // An old kernel's line without the steal column, and no cpu line at all.
-        assert_eq!(parse_cpu_steal_ticks("cpu  1 2 3 4 5 6 7\n"), None);
-        assert_eq!(parse_cpu_steal_ticks("intr 5\n"), None);
-    }
 
     #[test]
     fn durations() {

@@ -29,15 +29,48 @@ pub fn parse_cpu_steal_ticks(stat: &str) -> Option<u64> {
     line.split_whitespace().nth(8)?.parse().ok()
 }
 
-/// [`parse_cpu_steal_ticks`] of this machine, in ms; `None` where `/proc/stat` has no steal
-/// column (not Linux, or a kernel without it).
-pub fn cpu_steal_ms() -> Option<u64> {
-    let text = std::fs::read_to_string("/proc/stat").ok()?;
-    let ticks = parse_cpu_steal_ticks(&text)?;
-    // SAFETY: sysconf only reads a configuration value; it has no memory-safety preconditions.
-    let hz = unsafe { libc::sysconf(libc::_SC_CLK_TCK) };
-    let hz = if hz > 0 { hz as u64 } else { 100 };
-    Some(ticks * 1000 / hz)
+/// The machine's stolen CPU time ([`parse_cpu_steal_ticks`]) since the soak began and since
+/// the last cycle, in ms; every reading is `None` where `/proc/stat` has no steal column (not
+/// Linux, or a kernel without it).
+pub struct StealClock {
+    ms_per_tick: u64,
+    start: Option<u64>,
+    // A Cell so that the soak's cycle closure and the run's end can both read the clock.
+    last: std::cell::Cell<Option<u64>>,
+}
+
+impl StealClock {
+    pub fn start() -> Self {
+        // SAFETY: sysconf only reads a configuration value; it has no memory-safety preconditions.
+        let hz = unsafe { libc::sysconf(libc::_SC_CLK_TCK) };
+        let hz = if hz > 0 { hz as u64 } else { 100 };
+        let mut c = StealClock {
+            ms_per_tick: 1000 / hz.min(1000),
+            start: None,
+            last: std::cell::Cell::new(None),
+        };
+        c.start = c.now();
+        c.last.set(c.start);
+        c
+    }
+
+    fn now(&self) -> Option<u64> {
+        let text = std::fs::read_to_string("/proc/stat").ok()?;
+        Some(parse_cpu_steal_ticks(&text)? * self.ms_per_tick)
+    }
+
+    /// Stolen since the last lap (or the start).
+    pub fn lap(&self) -> Option<u64> {
+        let now = self.now();
+        let since = now.zip(self.last.get()).map(|(n, l)| n.saturating_sub(l));
+        self.last.set(now);
+        since
+    }
+
+    /// Stolen since the start.
+    pub fn total(&self) -> Option<u64> {
+        self.now().zip(self.start).map(|(n, s)| n.saturating_sub(s))
+    }
 }
 
 /// Reads the plant's CSV log as it grows and checks that row k holds t = k / rate_hz.
@@ -224,5 +257,20 @@ impl Heartbeats {
         let cfg = self.cfg.clone();
         drop(self);
         transport::release_domain(&cfg);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::parse_cpu_steal_ticks;
+
+    #[test]
+    fn steal_is_the_eighth_number_of_the_cpu_line() {
+        let stat = "cpu  227525 33501 12443 46231 374 0 188 466 0 0\n\
+                    cpu0 111344 17537 6822 24367 91 0 84 226 0 0\n";
+        assert_eq!(parse_cpu_steal_ticks(stat), Some(466));
+        // An old kernel's line without the steal column, and no cpu line at all.
+        assert_eq!(parse_cpu_steal_ticks("cpu  1 2 3 4 5 6 7\n"), None);
+        assert_eq!(parse_cpu_steal_ticks("intr 5\n"), None);
     }
 }

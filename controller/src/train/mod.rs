@@ -356,7 +356,8 @@ pub fn recipe(r: Recipe, seed: u64) -> RecipeConfig {
         // visited states spread over the input space (`fit::pick_spread`, A = 0.25): R8e's
         // recipe with that draw at A = 0.5 stopped no arm in the four in-process soak hours
         // that R8e's stopped 10 times in, at round 6 (R10), but ended less accurately frozen;
-        // at A = 0.25 (R11) the end is R8e's again and the paths R10's.
+        // at A = 0.25 (R11) the end is R8e's again and the paths R10's. Rounds 7 and 8 of
+        // R11's recipe lost more arms on the 1000-move screens, so it stays at six.
         Recipe::Default => RecipeConfig {
             generation: GenConfig {
                 samples: 1_000_000,
