@@ -80,6 +80,16 @@ pub struct SoakArgs {
     #[arg(long, value_name = "US")]
     pub deadline_us: Option<u64>,
 
+    /// Ask both daemons for SCHED_FIFO at this priority (1..99; `--fifo` of `reach-plant` and
+    /// `reach-controller run`). Each logs and reports in its summary (`rt`) whether it was
+    /// granted; refused, it runs SCHED_OTHER. Default: SCHED_OTHER, pinned only.
+    #[arg(long, value_name = "PRIO")]
+    pub fifo: Option<i32>,
+
+    /// Pass `--mlock` to both daemons (mlockall; reported in each summary's `rt`).
+    #[arg(long)]
+    pub mlock: bool,
+
     /// iceoryx2 service prefix (default: soak<pid>).
     #[arg(long, value_name = "PREFIX")]
     pub service_prefix: Option<String>,
@@ -378,6 +388,9 @@ fn run(a: &SoakArgs) -> Result<bool, String> {
     if !(a.max_place_error_mm.is_finite() && a.max_place_error_mm > 0.0) {
         return Err("--max-place-error-mm must be > 0".into());
     }
+    if let Some(p) = a.fifo.filter(|p| !(1..=99).contains(p)) {
+        return Err(format!("--fifo {p} must be a priority in 1..=99"));
+    }
     if !(a.sensor_noise.is_finite() && a.sensor_noise >= 0.0) {
         return Err("--sensor-noise must be a finite number >= 0 (m/s²)".into());
     }
@@ -525,6 +538,14 @@ fn run(a: &SoakArgs) -> Result<bool, String> {
     if let Some(d) = a.deadline_us {
         pargs.extend([s("--deadline-us"), d.to_string()]);
         cargs.extend([s("--deadline-us"), d.to_string()]);
+    }
+    if let Some(p) = a.fifo {
+        pargs.extend([s("--fifo"), p.to_string()]);
+        cargs.extend([s("--fifo"), p.to_string()]);
+    }
+    if a.mlock {
+        pargs.push(s("--mlock"));
+        cargs.push(s("--mlock"));
     }
     let mut ctrl = Daemon::spawn("controller", &ctrl_exe, &cargs, &a.out)?;
     let mut plant = Daemon::spawn("plant", &plant_exe, &pargs, &a.out)?;
@@ -925,6 +946,7 @@ fn run(a: &SoakArgs) -> Result<bool, String> {
         "config": {
             "duration_s": a.duration, "rate_hz": a.rate, "model": a.model.display().to_string(),
             "seed": a.seed, "wait": a.wait, "deadline_us": a.deadline_us,
+            "fifo": a.fifo, "mlock": a.mlock,
             "cpu_plant": cpu_p, "cpu_controller": cpu_c, "service_prefix": prefix,
             "warmup_s": warmup, "bin_dir": bin_dir.display().to_string(),
             "max_place_error_mm": a.max_place_error_mm,
@@ -987,6 +1009,12 @@ fn run(a: &SoakArgs) -> Result<bool, String> {
         rss_plant["growth_kib"],
         rss_ctrl["growth_kib"],
     );
+    // What each daemon got of pinning, SCHED_FIFO and mlockall (asked or not).
+    let rt = |sum: &Value| {
+        let r = &sum["rt"];
+        format!("cpu {} fifo {} mlock {}", r["cpu"], r["fifo"], r["mlock"])
+    };
+    println!("  real-time: plant {}; controller {}", rt(&psum), rt(&csum));
     for c in summary["checks"].as_array().into_iter().flatten() {
         println!(
             "  [{}] {}: {} (limit {}) {}",
