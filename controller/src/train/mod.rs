@@ -195,6 +195,11 @@ pub struct Overrides {
     /// Where every fit's output normalisation (and so its ε-tube in Nm) comes from.
     #[arg(long, value_enum)]
     pub output_scale: Option<OutputScale>,
+    /// Each fit's kernel row cache, MiB (default 2048). It sets the speed only: the model's
+    /// bytes do not depend on it. A full kernel of N train rows takes N² × 4 bytes (30k rows:
+    /// 3433 MiB).
+    #[arg(long)]
+    pub cache_mb: Option<usize>,
 }
 
 /// The output normalisation of a recipe's fits.
@@ -222,6 +227,7 @@ impl Overrides {
         f.epsilon_end = self.epsilon_end.or(f.epsilon_end);
         f.end_tube = self.end_tube.or(f.end_tube);
         f.end_c = self.end_c.or(f.end_c);
+        f.cache_mb = self.cache_mb.unwrap_or(f.cache_mb);
         // A relative ε given on the command line replaces the recipe's tubes in Nm (the two
         // cannot be combined); an explicit --epsilon-nm is set by train_main from
         // check_epsilon_nm's checked tubes.
