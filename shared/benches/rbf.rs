@@ -113,10 +113,13 @@ fn ebp(c: &mut Criterion) {
 }
 
 /// The shipped model's inference and the service's EBP step (weights and bias, the shipped
-/// rates), at its own size.
+/// rates), at its own size. `REACH_BENCH_MODEL=FILE` benches another model file instead (a
+/// study variant against the shipped one, run after run in the same session).
 fn shipped(c: &mut Criterion) {
-    let path =
-        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/default.safetensors");
+    let path = std::env::var_os("REACH_BENCH_MODEL").map_or_else(
+        || std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/default.safetensors"),
+        std::path::PathBuf::from,
+    );
     let model = match reach_shared::model::Model::load(&path) {
         Ok(m) => m,
         Err(e) => {
@@ -126,7 +129,7 @@ fn shipped(c: &mut Criterion) {
     };
     let mut net = model.network();
     let n = net.len();
-    eprintln!("shipped model: N = {n}");
+    eprintln!("model {}: N = {n}", path.display());
     let xs = inputs();
     let rates = AdaptConfig::default().rates;
     let mut g = c.benchmark_group("rbf_shipped");
