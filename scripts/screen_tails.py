@@ -14,7 +14,6 @@ the same move by more than 5 % either way; and how many overshoot by more than 0
 An analysis aid (docs/learning.md), not part of the service or the tests. Needs numpy.
 """
 import json
-import math
 import sys
 
 import numpy as np
@@ -27,9 +26,7 @@ def tails(path):
     ok = [m for m in moves if not m["net"]["lost"]]
     end = np.array([m["net"]["final_error"] for m in ok]) * 1e3
     path_mm = np.array([m["net"]["path_deviation"] for m in ok]) * 1e3
-    rise = np.array(
-        [math.inf if m["rise_rel"] is None else abs(m["rise_rel"]) for m in ok]
-    )
+    rise = np.array([np.inf if m["rise_rel"] is None else abs(m["rise_rel"]) for m in ok])
     over = np.array([m["net"]["overshoot"] for m in ok]) * 1e3
     s = d["summary"]
     return (
