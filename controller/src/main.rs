@@ -35,6 +35,8 @@ pub enum ControllerArg {
     SlotineLi,
 }
 
+// The command line is parsed once at start-up and matched once: the variants' sizes cost nothing.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Subcommand)]
 enum Cmd {
     /// Runs a scenario in-process (plant model + controller, no IPC), deterministic for a seed.

@@ -43,6 +43,13 @@ pub struct FitConfig {
     /// (docs/learning.md), and a larger C everywhere changes the transients too. Not combined
     /// with `epsilon_end` or `end_tube`.
     pub end_c: Option<f64>,
+    /// A weight per input column on the z-scored inputs (the model's `input_scale` becomes the
+    /// column's deviation divided by its weight); `None`: 1 everywhere, plain z-scores. With
+    /// one γ the Gaussian kernel is isotropic in the scaled inputs, so the weights are its
+    /// length scales per input (automatic relevance determination, fixed by hand): the torque
+    /// is smooth in C, q̇ and e (nearly linear) and does not depend on the yaw q1 at rest, but it
+    /// bends sharply with the pitch joints (gravity, inertia, the Jacobian's inverse).
+    pub input_weights: Option<[f64; DIM]>,
 }
 
 /// The rows that `FitConfig::epsilon_end` applies to: tip error below this, m.
@@ -68,6 +75,7 @@ impl Default for FitConfig {
             epsilon_nm: None,
             end_tube: None,
             end_c: None,
+            input_weights: None,
         }
     }
 }
@@ -200,7 +208,12 @@ pub struct Fitted {
 /// Fits a network on `train` (all of its rows).
 pub fn fit(train: &Dataset, cfg: &FitConfig, meta: HashMap<String, String>) -> Fitted {
     let n = train.len();
-    let (im, is) = zscore(&train.x, DIM);
+    let (im, mut is) = zscore(&train.x, DIM);
+    if let Some(w) = cfg.input_weights {
+        for (s, w) in is.iter_mut().zip(w) {
+            *s /= w;
+        }
+    }
     let (om, os) = match cfg.output_norm {
         Some((m, s)) => (m.to_vec(), s.to_vec()),
         None => zscore(&train.y, OUT),
@@ -295,6 +308,10 @@ pub fn fit(train: &Dataset, cfg: &FitConfig, meta: HashMap<String, String>) -> F
         // As the option is written: "A,B,C" (Nm per joint).
         let v: Vec<String> = nm.iter().map(f64::to_string).collect();
         metadata.insert("epsilon_nm".into(), v.join(","));
+    }
+    if let Some(w) = cfg.input_weights {
+        let v: Vec<String> = w.iter().map(f64::to_string).collect();
+        metadata.insert("input_weights".into(), v.join(","));
     }
     if let Some(c) = cfg.end_c {
         metadata.insert("end_c".into(), c.to_string());

@@ -67,6 +67,11 @@ pub struct FitArgs {
     /// instead of --c.
     #[arg(long)]
     pub end_c: Option<f64>,
+    /// A weight (> 0) per input column on the z-scored inputs, ten values in the order
+    /// q1,q2,q3,qd1,qd2,qd3,e1,e2,e3,damping: the kernel's inverse length scale per input
+    /// (1 = plain z-scores).
+    #[arg(long, value_delimiter = ',')]
+    pub input_weights: Option<Vec<f64>>,
     /// Box constraint C of the SVR.
     #[arg(long, default_value_t = 100.0)]
     pub c: f64,
@@ -157,6 +162,10 @@ pub struct Overrides {
     /// 1 cm) instead of --c.
     #[arg(long)]
     pub end_c: Option<f64>,
+    /// A weight (> 0) per input column on every fit's z-scored inputs, ten values in the order
+    /// q1,q2,q3,qd1,qd2,qd3,e1,e2,e3,damping (1 = plain z-scores).
+    #[arg(long, value_delimiter = ',')]
+    pub input_weights: Option<Vec<f64>>,
     /// DAgger rounds, moves per round, and recording stride.
     #[arg(long)]
     pub dagger_rounds: Option<usize>,
@@ -456,6 +465,31 @@ fn check_dagger(o: &Overrides) -> Result<(), ExitCode> {
     Ok(())
 }
 
+/// `--input-weights` of `fit` and `train`: absent, or ten finite numbers > 0; returns them.
+fn check_input_weights(
+    w: Option<&[f64]>,
+) -> Result<Option<[f64; reach_shared::rbf::DIM]>, ExitCode> {
+    const COLUMNS: [&str; reach_shared::rbf::DIM] = [
+        "q1", "q2", "q3", "qd1", "qd2", "qd3", "e1", "e2", "e3", "damping",
+    ];
+    let Some(v) = w else { return Ok(None) };
+    let Ok(t) = <[f64; reach_shared::rbf::DIM]>::try_from(v) else {
+        return Err(fail(format!(
+            "--input-weights takes {} values ({}), not {}",
+            COLUMNS.len(),
+            COLUMNS.join(","),
+            v.len()
+        )));
+    };
+    if let Some(i) = t.iter().position(|x| !(x.is_finite() && *x > 0.0)) {
+        return Err(fail(format!(
+            "--input-weights: the weight of {} is {}, must be a finite number > 0",
+            COLUMNS[i], t[i]
+        )));
+    }
+    Ok(Some(t))
+}
+
 /// `--epsilon-nm` of `fit` and `train`: absent, or three finite numbers > 0, and not with
 /// `--epsilon-end`; returns the tubes.
 fn check_epsilon_nm(
@@ -558,6 +592,10 @@ pub fn fit_main(a: FitArgs) -> ExitCode {
         Ok(t) => t,
         Err(e) => return e,
     };
+    let input_weights = match check_input_weights(a.input_weights.as_deref()) {
+        Ok(w) => w,
+        Err(e) => return e,
+    };
     let cfg = FitConfig {
         train_size: a.train_size,
         gamma: a.gamma,
@@ -568,6 +606,7 @@ pub fn fit_main(a: FitArgs) -> ExitCode {
         epsilon_nm,
         end_tube: a.end_tube,
         end_c: a.end_c,
+        input_weights,
         ..FitConfig::default()
     };
     let idx = fit::pick(d.len(), a.train_size, a.seed);
@@ -782,6 +821,10 @@ pub fn train_main(a: TrainArgs) -> ExitCode {
     }
     match check_epsilon_nm(a.over.epsilon_nm.as_deref(), rc.fit.epsilon_end) {
         Ok(t) => rc.fit.epsilon_nm = t.or(rc.fit.epsilon_nm),
+        Err(e) => return e,
+    }
+    match check_input_weights(a.over.input_weights.as_deref()) {
+        Ok(w) => rc.fit.input_weights = w.or(rc.fit.input_weights),
         Err(e) => return e,
     }
     let recipe_name = format!("{:?}", a.recipe).to_lowercase();
@@ -1059,6 +1102,66 @@ mod tests {
         assert!(fail(0.0, None, None) && fail(f64::INFINITY, None, None));
         assert!(fail(300.0, Some(0.002), None) && fail(300.0, None, Some(0.5)));
         assert!(!fail(300.0, None, None) && check_end_c(None, None, Some(0.5)).is_ok());
+    }
+
+    /// `--input-weights W` scales the z-scored inputs: weights of 1 are the plain fit's network
+    /// (the metadata apart); the model's input scale is the deviation over the weight, so the
+    /// network computes the scaled inputs itself; a weight of 2 on every column is the kernel
+    /// of 4γ (the same fit up to the solver's rounding); and the option is checked.
+    #[test]
+    fn input_weights_scale_the_kernel_per_input() {
+        let (d, _) = rows_and_end_rows(8);
+        let cfg = FitConfig {
+            train_size: d.len(),
+            gamma: 0.05,
+            epsilon_nm: Some([0.3, 0.3, 0.05]),
+            ..FitConfig::default()
+        };
+        let with = |w: Option<[f64; 10]>, gamma: f64| {
+            let c = FitConfig {
+                input_weights: w,
+                gamma,
+                ..cfg.clone()
+            };
+            fit::fit(&d, &c, HashMap::new()).model
+        };
+        let plain = with(None, 0.05);
+        let ones = with(Some([1.0; 10]), 0.05);
+        assert_eq!(plain.params, ones.params);
+        assert!(!plain.metadata.contains_key("input_weights"));
+        assert_eq!(
+            ones.metadata.get("input_weights").map(String::as_str),
+            Some("1,1,1,1,1,1,1,1,1,1")
+        );
+        let mut w = [1.0; 10];
+        w[1] = 2.0;
+        w[9] = 0.5;
+        let ard = with(Some(w), 0.05);
+        for (k, wk) in w.iter().enumerate() {
+            let want = plain.params.input_scale[k] / wk;
+            assert!((ard.params.input_scale[k] - want).abs() <= 1e-15 * want);
+        }
+        assert_ne!(ard.params.weights, plain.params.weights);
+        let (twice, wide) = (with(Some([2.0; 10]), 0.05), with(None, 0.2));
+        let (mut a, mut b) = (twice.network(), wide.network());
+        let mut worst: f64 = 0.0;
+        for i in 0..d.len() {
+            let x = d.row(i).0;
+            let (p, q) = (a.predict(&x), b.predict(&x));
+            for o in 0..3 {
+                worst = worst.max((p[o] - q[o]).abs());
+            }
+        }
+        assert!(worst < 0.01, "weights 2 vs 4γ: {worst} Nm apart");
+        let fail = |v: &[f64]| check_input_weights(Some(v)).is_err();
+        assert!(fail(&[1.0; 9]) && fail(&[1.0; 11]));
+        let mut bad = [1.0; 10];
+        for x in [0.0, -1.0, f64::NAN, f64::INFINITY] {
+            bad[3] = x;
+            assert!(fail(&bad), "{x}");
+        }
+        assert_eq!(check_input_weights(Some(&w)).ok(), Some(Some(w)));
+        assert!(check_input_weights(None).is_ok_and(|w| w.is_none()));
     }
 
     /// Share of rows still far (‖e‖ > 0.1 m) from the target.
