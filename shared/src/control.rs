@@ -76,18 +76,19 @@ pub const MAX_GAIN: [f64; 3] = [0.2, 0.3, 0.3];
 
 impl Default for AdaptConfig {
     fn default() -> Self {
-        // Chosen by measurement for the shipped model R8 (docs/adaptation.md): weights and bias
-        // at 6e-5 adapt to 1–2 kg within the first move and survive randomized pick-and-place
-        // (1.25e-4, right for the earlier model J, loses more arms with R8 on fresh moves and
-        // one on the soak plan of seed 1);
-        // the rate scales with how many centers one sample touches, so a model with narrower
-        // kernels (larger γ) or fewer centers wants more (2e-3 suited the earlier γ = 0.05,
-        // N = 4248 model). Centers and γ stay fixed: moving them at even 1e-6 lost 5× more
-        // arms on 300 seeded moves (docs/adaptation.md), and fixed they cost a third of the step.
+        // Chosen by measurement for the shipped model (docs/adaptation.md). The rate scales
+        // with how many centers one sample touches (the step's loop gain is η·Σφ²), so a model
+        // with narrower kernels or fewer centers wants more: 6e-5 for R8–R11 (Σφ² ≈ 6000–8000
+        // at rest; 1.25e-4, right for the earlier model J, lost more arms with R8), 2e-3 for
+        // the earlier γ = 0.05, N = 4248 model, and 3e-4 for R12, whose weighted inputs touch
+        // about a fifth as much (Σφ² ≈ 1450 at rest): the loop gain of R11 at 6e-5. At R11's
+        // 6e-5, R12 learned 2 kg too slowly (8 of 300 fresh moves more than 10 % late).
+        // Centers and γ stay fixed: moving them at even 1e-6 lost 5× more arms on 300 seeded
+        // moves (docs/adaptation.md), and fixed they cost a third of the step.
         AdaptConfig {
             rates: EbpRates {
-                weights: 6e-5,
-                bias: 6e-5,
+                weights: 3e-4,
+                bias: 3e-4,
                 centers: 0.0,
                 gamma: 0.0,
                 max_step: 0.05,

@@ -333,6 +333,13 @@ pub fn start_pool_config(starts: usize, seed: u64) -> GenConfig {
     }
 }
 
+/// The shipped recipe's weights on the z-scored inputs (q1, q2, q3, q̇1..3, e1..3, C), chosen on
+/// 5k-row fits by held-out RMSE and the static end error (docs/learning.md, R12): the torque
+/// bends with the pitch joints (gravity, inertia, the Jacobian's inverse) and with the yaw only
+/// through the tip error's direction, and it is nearly linear in the speeds and the tip error.
+pub const DEFAULT_INPUT_WEIGHTS: [f64; reach_shared::rbf::DIM] =
+    [2.0, 3.0, 2.5, 0.7, 0.7, 0.7, 0.5, 0.5, 0.5, 1.0];
+
 pub fn recipe(r: Recipe, seed: u64) -> RecipeConfig {
     match r {
         Recipe::Paper => RecipeConfig {
@@ -361,8 +368,8 @@ pub fn recipe(r: Recipe, seed: u64) -> RecipeConfig {
             starts: 0,
             output_scale: OutputScale::Train,
         },
-        // The shipped recipe (docs/learning.md, variant R11): samples spread over 25× more moves
-        // than the paper's, wide kernels (γ = 0.02) on 20k picks, and six DAgger rounds with
+        // The shipped recipe (docs/learning.md, variant R12): samples spread over 25× more moves
+        // than the paper's, wide kernels (γ = 0.02) on 20k picks, and five DAgger rounds with
         // 200 extra long moves each (the ones the network lost) and 200 moves carrying 0–2 kg
         // with the network adapting (variant J), episodes cut at the protective-stop speed
         // (20 rad/s) rather than at 10 rad/s, where the lost moves went. The ε-tubes are fixed
@@ -371,8 +378,12 @@ pub fn recipe(r: Recipe, seed: u64) -> RecipeConfig {
         // visited states spread over the input space (`fit::pick_spread`, A = 0.25): R8e's
         // recipe with that draw at A = 0.5 stopped no arm in the four in-process soak hours
         // that R8e's stopped 10 times in, at round 6 (R10), but ended less accurately frozen;
-        // at A = 0.25 (R11) the end is R8e's again and the paths R10's. Rounds 7 and 8 of
-        // R11's recipe lost more arms on the 1000-move screens, so it stays at six.
+        // at A = 0.25 (R11) the end is R8e's again and the paths R10's. R12 (shipped) weighs
+        // the z-scored inputs (`FitConfig::input_weights`): the kernel is 2–3× narrower in the
+        // joint angles and 1.4–2× wider in the speeds and the tip error, which halves the
+        // centers and cuts the held-out RMSE 2–3× on the base fit; paths more than 10 mm off
+        // the line fell from 27 % to 4 % of the 1000-move screens. Five rounds: R12's sixth
+        // lost more arms on the screens than its fifth (docs/learning.md).
         Recipe::Default => RecipeConfig {
             generation: GenConfig {
                 samples: 1_000_000,
@@ -387,9 +398,10 @@ pub fn recipe(r: Recipe, seed: u64) -> RecipeConfig {
                 c: 100.0,
                 seed,
                 epsilon_nm: Some([0.030, 0.063, 0.010]),
+                input_weights: Some(DEFAULT_INPUT_WEIGHTS),
                 ..FitConfig::default()
             },
-            dagger_rounds: 6,
+            dagger_rounds: 5,
             dagger_moves: 600,
             dagger_stride: 20,
             dagger_long: 200,
