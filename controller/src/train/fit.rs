@@ -45,8 +45,9 @@ pub struct FitConfig {
     pub end_c: Option<f64>,
     /// A weight per input column on the z-scored inputs (the model's `input_scale` becomes the
     /// column's deviation divided by its weight); `None`: 1 everywhere, plain z-scores. With
-    /// one γ the Gaussian kernel is isotropic in the scaled inputs, so the weights are its
-    /// length scales per input (automatic relevance determination, fixed by hand): the torque
+    /// one γ the Gaussian kernel is isotropic in the scaled inputs, so a weight is the inverse
+    /// of the kernel's length scale in that input (automatic relevance determination, fixed by
+    /// hand; the DAgger refits' spread grid stays on plain z-scores): the torque
     /// is smooth in C, q̇ and e (nearly linear) and does not depend on the yaw q1 at rest, but it
     /// bends sharply with the pitch joints (gravity, inertia, the Jacobian's inverse).
     pub input_weights: Option<[f64; DIM]>,
