@@ -307,12 +307,10 @@ pub fn fit(train: &Dataset, cfg: &FitConfig, meta: HashMap<String, String>) -> F
     }
     if let Some(nm) = cfg.epsilon_nm {
         // As the option is written: "A,B,C" (Nm per joint).
-        let v: Vec<String> = nm.iter().map(f64::to_string).collect();
-        metadata.insert("epsilon_nm".into(), v.join(","));
+        metadata.insert("epsilon_nm".into(), comma_list(&nm));
     }
     if let Some(w) = cfg.input_weights {
-        let v: Vec<String> = w.iter().map(f64::to_string).collect();
-        metadata.insert("input_weights".into(), v.join(","));
+        metadata.insert("input_weights".into(), comma_list(&w));
     }
     if let Some(c) = cfg.end_c {
         metadata.insert("end_c".into(), c.to_string());
@@ -345,6 +343,12 @@ pub fn fit(train: &Dataset, cfg: &FitConfig, meta: HashMap<String, String>) -> F
         dual_objectives: [0, 1, 2].map(|o| f.per_output[o].dual_objective),
         iterations: [0, 1, 2].map(|o| f.per_output[o].iterations),
     }
+}
+
+/// Numbers as the options that set them are written: "A,B,C" (metadata values).
+fn comma_list(v: &[f64]) -> String {
+    let v: Vec<String> = v.iter().map(f64::to_string).collect();
+    v.join(",")
 }
 
 /// Root-mean-square torque error per joint (Nm) of `net` on `data`.

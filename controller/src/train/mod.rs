@@ -481,22 +481,22 @@ fn check_dagger(o: &Overrides) -> Result<(), ExitCode> {
 fn check_input_weights(
     w: Option<&[f64]>,
 ) -> Result<Option<[f64; reach_shared::rbf::DIM]>, ExitCode> {
-    const COLUMNS: [&str; reach_shared::rbf::DIM] = [
-        "q1", "q2", "q3", "qd1", "qd2", "qd3", "e1", "e2", "e3", "damping",
-    ];
+    use reach_shared::rbf::DIM;
+    // The input columns are the data file's first DIM columns.
+    let columns = || data::HEADER.split(',').take(DIM);
     let Some(v) = w else { return Ok(None) };
-    let Ok(t) = <[f64; reach_shared::rbf::DIM]>::try_from(v) else {
+    let Ok(t) = <[f64; DIM]>::try_from(v) else {
         return Err(fail(format!(
-            "--input-weights takes {} values ({}), not {}",
-            COLUMNS.len(),
-            COLUMNS.join(","),
+            "--input-weights takes {DIM} values ({}), not {}",
+            columns().collect::<Vec<_>>().join(","),
             v.len()
         )));
     };
     if let Some(i) = t.iter().position(|x| !(x.is_finite() && *x > 0.0)) {
+        let name = columns().nth(i).unwrap_or("?");
         return Err(fail(format!(
-            "--input-weights: the weight of {} is {}, must be a finite number > 0",
-            COLUMNS[i], t[i]
+            "--input-weights: the weight of {name} is {}, must be a finite number > 0",
+            t[i]
         )));
     }
     Ok(Some(t))
