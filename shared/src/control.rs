@@ -82,7 +82,9 @@ impl Default for AdaptConfig {
         // at rest; 1.25e-4, right for the earlier model J, lost more arms with R8), 2e-3 for
         // the earlier γ = 0.05, N = 4248 model, and 3e-4 for R12, whose weighted inputs touch
         // about a fifth as much (Σφ² ≈ 1450 at rest): the loop gain of R11 at 6e-5. At R11's
-        // 6e-5, R12 learned 2 kg too slowly (8 of 300 fresh moves more than 10 % late).
+        // 6e-5, R12 learned 2 kg too slowly (8 of 300 fresh moves more than 10 % late). R13
+        // (30k picks) touches 1.26× R12's Σφ² and keeps 3e-4 (300 of 300 fresh moves ok at
+        // 0, 1 and 2 kg).
         // Centers and γ stay fixed: moving them at even 1e-6 lost 5× more arms on 300 seeded
         // moves (docs/adaptation.md), and fixed they cost a third of the step.
         AdaptConfig {

@@ -368,8 +368,8 @@ pub fn recipe(r: Recipe, seed: u64) -> RecipeConfig {
             starts: 0,
             output_scale: OutputScale::Train,
         },
-        // The shipped recipe (docs/learning.md, variant R12): samples spread over 25× more moves
-        // than the paper's, wide kernels (γ = 0.02) on 20k picks, and five DAgger rounds with
+        // The shipped recipe (docs/learning.md, variant R13): samples spread over 25× more moves
+        // than the paper's, wide kernels (γ = 0.02) on 30k picks, and four DAgger rounds with
         // 200 extra long moves each (the ones the network lost) and 200 moves carrying 0–2 kg
         // with the network adapting (variant J), episodes cut at the protective-stop speed
         // (20 rad/s) rather than at 10 rad/s, where the lost moves went. The ε-tubes are fixed
@@ -378,12 +378,13 @@ pub fn recipe(r: Recipe, seed: u64) -> RecipeConfig {
         // visited states spread over the input space (`fit::pick_spread`, A = 0.25): R8e's
         // recipe with that draw at A = 0.5 stopped no arm in the four in-process soak hours
         // that R8e's stopped 10 times in, at round 6 (R10), but ended less accurately frozen;
-        // at A = 0.25 (R11) the end is R8e's again and the paths R10's. R12 (shipped) weighs
+        // at A = 0.25 (R11) the end is R8e's again and the paths R10's. R12 weighs
         // the z-scored inputs (`FitConfig::input_weights`): the kernel is 2–3× narrower in the
         // joint angles and 1.4–2× wider in the speeds and the tip error, which halves the
         // centers and cuts the held-out RMSE 2–3× on the base fit; paths more than 10 mm off
-        // the line fell from 27 % to 4 % of the 1000-move screens. Five rounds: R12's sixth
-        // lost more arms on the screens than its fifth (docs/learning.md).
+        // the line fell from 27 % to 4 % of the 1000-move screens. R13 (shipped) fits 30k picks
+        // instead of 20k and stops at four rounds: on the screens its round 4 ends fewer moves
+        // above 1 mm and off the line than R12 or its own fifth round (docs/learning.md).
         Recipe::Default => RecipeConfig {
             generation: GenConfig {
                 samples: 1_000_000,
@@ -392,16 +393,19 @@ pub fn recipe(r: Recipe, seed: u64) -> RecipeConfig {
                 ..GenConfig::default()
             },
             fit: FitConfig {
-                train_size: 20_000,
+                train_size: 30_000,
                 gamma: 0.02,
                 epsilon: 0.005,
                 c: 100.0,
                 seed,
                 epsilon_nm: Some([0.030, 0.063, 0.010]),
                 input_weights: Some(DEFAULT_INPUT_WEIGHTS),
+                // The whole 30k kernel (30k² f32 = 3433 MiB) fits: speed only, the result is
+                // the same at any cache size.
+                cache_mb: 4096,
                 ..FitConfig::default()
             },
-            dagger_rounds: 5,
+            dagger_rounds: 4,
             dagger_moves: 600,
             dagger_stride: 20,
             dagger_long: 200,
