@@ -37,9 +37,9 @@ fn soak_60s_pick_and_place_passes_its_thresholds() {
             "--service-prefix",
             &pfx,
             // Seed 1: in-process (`simulate` on `--plan-only`) its first 20 cycles all place
-            // within 0.1 mm with the shipped model; the network loses the arm twice later in
-            // the 10-minute plan (cycles 20 and 21), which the manual soak of docs/soak.md
-            // reports.
+            // within 0.1 mm with the shipped model; the manual 10-minute soak of docs/soak.md
+            // runs the same plan further (R13: 46 cycles, every place below 0.082 mm, no
+            // protective stop).
             "--seed",
             "1",
         ],
