@@ -204,9 +204,9 @@ pub struct Overrides {
     /// Where every fit's output normalisation (and so its ε-tube in Nm) comes from.
     #[arg(long, value_enum)]
     pub output_scale: Option<OutputScale>,
-    /// Each fit's kernel row cache, MiB (default 2048). It sets the speed only: the model's
-    /// bytes do not depend on it. A full kernel of N train rows takes N² × 4 bytes (30k rows:
-    /// 3433 MiB).
+    /// Each fit's kernel row cache, MiB (default 2048; 4096 in the default `train` recipe, whose
+    /// whole 30k kernel it holds). It sets the speed only: the model's bytes do not depend on
+    /// it. A full kernel of N train rows takes N² × 4 bytes (30k rows: 3433 MiB).
     #[arg(long)]
     pub cache_mb: Option<usize>,
 }
