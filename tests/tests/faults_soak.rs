@@ -38,8 +38,7 @@ fn soak_60s_pick_and_place_passes_its_thresholds() {
             &pfx,
             // Seed 1: in-process (`simulate` on `--plan-only`) its first 20 cycles all place
             // within 0.1 mm with the shipped model; the manual 10-minute soak of docs/soak.md
-            // runs the same plan further (R13: 46 cycles, every place below 0.082 mm, no
-            // protective stop).
+            // runs the same plan further and reports each model's figures.
             "--seed",
             "1",
         ],

@@ -204,9 +204,9 @@ pub struct Overrides {
     /// Where every fit's output normalisation (and so its ε-tube in Nm) comes from.
     #[arg(long, value_enum)]
     pub output_scale: Option<OutputScale>,
-    /// Each fit's kernel row cache, MiB (default 2048; 4096 in the default `train` recipe, whose
-    /// whole 30k kernel it holds). It sets the speed only: the model's bytes do not depend on
-    /// it. A full kernel of N train rows takes N² × 4 bytes (30k rows: 3433 MiB).
+    /// Each fit's kernel row cache, MiB (default 2048; the default `train` recipe caches its
+    /// whole kernel). It sets the speed only: the model's bytes do not depend on it. A full
+    /// kernel of N train rows takes N² × 4 bytes (30k rows: 3433 MiB).
     #[arg(long)]
     pub cache_mb: Option<usize>,
 }
@@ -333,6 +333,14 @@ pub fn start_pool_config(starts: usize, seed: u64) -> GenConfig {
     }
 }
 
+/// Train rows per fit of the default recipe (R13: 30k; docs/learning.md).
+const DEFAULT_TRAIN_SIZE: usize = 30_000;
+
+/// MiB of kernel row cache that hold the whole kernel of `n` train rows (n rows of n f32).
+const fn full_kernel_mib(n: usize) -> usize {
+    (n * n * std::mem::size_of::<f32>()).div_ceil(1 << 20)
+}
+
 /// The shipped recipe's weights on the z-scored inputs (q1, q2, q3, q̇1..3, e1..3, C), chosen on
 /// 5k-row fits by held-out RMSE and the static end error (docs/learning.md, R12): the torque
 /// bends with the pitch joints (gravity, inertia, the Jacobian's inverse) and with the yaw only
@@ -393,16 +401,16 @@ pub fn recipe(r: Recipe, seed: u64) -> RecipeConfig {
                 ..GenConfig::default()
             },
             fit: FitConfig {
-                train_size: 30_000,
+                train_size: DEFAULT_TRAIN_SIZE,
                 gamma: 0.02,
                 epsilon: 0.005,
                 c: 100.0,
                 seed,
                 epsilon_nm: Some([0.030, 0.063, 0.010]),
                 input_weights: Some(DEFAULT_INPUT_WEIGHTS),
-                // The whole 30k kernel (30k² f32 = 3433 MiB) fits: speed only, the result is
+                // The whole kernel (3434 MiB at 30k rows) is cached: speed only, the result is
                 // the same at any cache size.
-                cache_mb: 4096,
+                cache_mb: full_kernel_mib(DEFAULT_TRAIN_SIZE),
                 ..FitConfig::default()
             },
             dagger_rounds: 4,
