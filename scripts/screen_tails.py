@@ -6,7 +6,9 @@ moves lost; the final error's median (over every move, as `validate` reports it)
 moves that are not lost end above 1 mm and at or above 2.5 mm (and the worst of them); the path
 deviation's median, 99th percentile (the 'higher' rank: the 991st of 1000 sorted) and worst, and
 how many stray more than 10 mm from the straight line; how many miss the teacher's rise time on
-the same move by more than 5 % either way; and how many overshoot by more than 0.5 mm.
+the same move by more than 5 % either way; how many overshoot by more than 0.5 mm; and how many
+meet every one of issue #3's per-move goals at once (not lost, final below 1 mm, rise within 5 %
+of the teacher's, overshoot below 0.5 mm, path within 10 mm of the line).
 
     reach-controller validate --model M --moves 1000 --seed 777 --json > screen.json
     python3 scripts/screen_tails.py screen.json [more.json ...]
@@ -19,6 +21,19 @@ import sys
 import numpy as np
 
 
+def meets_every_goal(m):
+    """One move of a `validate --json` file meets every per-move goal of issue #3."""
+    n = m["net"]
+    return (
+        not n["lost"]
+        and n["final_error"] < 1e-3
+        and m["rise_rel"] is not None
+        and abs(m["rise_rel"]) <= 0.05
+        and n["overshoot"] < 5e-4
+        and n["path_deviation"] <= 1e-2
+    )
+
+
 def tails(path):
     with open(path) as f:
         d = json.load(f)
@@ -28,6 +43,7 @@ def tails(path):
     path_mm = np.array([m["net"]["path_deviation"] for m in ok]) * 1e3
     rise = np.array([np.inf if m["rise_rel"] is None else abs(m["rise_rel"]) for m in ok])
     over = np.array([m["net"]["overshoot"] for m in ok]) * 1e3
+    every = sum(1 for m in moves if meets_every_goal(m))
     s = d["summary"]
     return (
         f"{path}: {len(moves)} moves, lost {len(moves) - len(ok)}; "
@@ -36,7 +52,7 @@ def tails(path):
         f"path median {np.median(path_mm):.1f} / p99 "
         f"{np.percentile(path_mm, 99, method='higher'):.0f} / worst {path_mm.max():.0f} mm, "
         f"above 10 mm {(path_mm > 10).sum()}; rise more than 5 % off {(rise > 0.05).sum()}; "
-        f"overshoot above 0.5 mm {(over > 0.5).sum()}"
+        f"overshoot above 0.5 mm {(over > 0.5).sum()}; every goal met {every} of {len(moves)}"
     )
 
 

@@ -180,6 +180,9 @@ pub struct Overrides {
     /// 0.3 m of it, at least 0.4 m above or below the shoulder).
     #[arg(long)]
     pub dagger_axis: Option<usize>,
+    /// Extra DAgger moves per round whose straight line passes within 0.15 m of the yaw axis.
+    #[arg(long)]
+    pub dagger_cross: Option<usize>,
     /// Extra DAgger moves per round with a random payload (0–2 kg), the network adapting.
     #[arg(long)]
     pub dagger_payload: Option<usize>,
@@ -248,6 +251,7 @@ impl Overrides {
         rc.dagger_stride = self.dagger_stride.unwrap_or(rc.dagger_stride);
         rc.dagger_long = self.dagger_long.unwrap_or(rc.dagger_long);
         rc.dagger_axis = self.dagger_axis.unwrap_or(rc.dagger_axis);
+        rc.dagger_cross = self.dagger_cross.unwrap_or(rc.dagger_cross);
         rc.dagger_payload = self.dagger_payload.unwrap_or(rc.dagger_payload);
         rc.dagger_max_speed = self.dagger_max_speed.unwrap_or(rc.dagger_max_speed);
         rc.dagger_eta = self.dagger_eta.unwrap_or(rc.dagger_eta);
@@ -272,8 +276,9 @@ pub struct ValidateArgs {
     /// Payload carried (kg) during the moves; the network is not told.
     #[arg(long, default_value_t = 0.0)]
     pub payload: f64,
-    /// Which moves: `random` (anywhere in the workspace), `long` (longer than 0.8 m) or `axis`
-    /// (long, from rest near the yaw axis: where R8e lost its hour-soak moves 510 and 741).
+    /// Which moves: `random` (anywhere in the workspace), `long` (longer than 0.8 m), `axis`
+    /// (long, from rest near the yaw axis: where R8e lost its hour-soak moves 510 and 741) or
+    /// `cross` (the straight line passes within 0.15 m of the yaw axis).
     #[arg(long, value_enum, default_value_t = validate::MoveSet::Random)]
     pub set: validate::MoveSet,
     /// Print JSON instead of a table.
@@ -294,6 +299,8 @@ pub struct RecipeConfig {
     pub dagger_long: usize,
     /// Extra long moves per DAgger round from rest near the yaw axis.
     pub dagger_axis: usize,
+    /// Extra moves per DAgger round whose line passes near the yaw axis.
+    pub dagger_cross: usize,
     /// Extra moves per DAgger round with a random payload, adapting.
     pub dagger_payload: usize,
     /// Joint speed (rad/s) that ends a DAgger episode.
@@ -368,6 +375,7 @@ pub fn recipe(r: Recipe, seed: u64) -> RecipeConfig {
             dagger_stride: 1,
             dagger_long: 0,
             dagger_axis: 0,
+            dagger_cross: 0,
             dagger_payload: 0,
             dagger_max_speed: 10.0,
             dagger_eta: validate::DAGGER_ETA,
@@ -418,6 +426,7 @@ pub fn recipe(r: Recipe, seed: u64) -> RecipeConfig {
             dagger_stride: 20,
             dagger_long: 200,
             dagger_axis: 0,
+            dagger_cross: 0,
             dagger_payload: 200,
             dagger_max_speed: 20.0,
             dagger_eta: validate::DAGGER_ETA,
@@ -690,6 +699,9 @@ pub fn run_recipe(
     if rc.dagger_axis > 0 {
         meta.insert("dagger_axis".into(), rc.dagger_axis.to_string());
     }
+    if rc.dagger_cross > 0 {
+        meta.insert("dagger_cross".into(), rc.dagger_cross.to_string());
+    }
     if rc.dagger_payload > 0 {
         meta.insert("dagger_payload".into(), rc.dagger_payload.to_string());
     }
@@ -745,6 +757,7 @@ pub fn run_recipe(
                 moves: rc.dagger_moves,
                 long: rc.dagger_long,
                 axis: rc.dagger_axis,
+                cross: rc.dagger_cross,
                 payload: rc.dagger_payload,
                 stride: rc.dagger_stride,
                 max_speed: rc.dagger_max_speed,

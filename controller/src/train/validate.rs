@@ -52,6 +52,22 @@ fn draw_moves(
     timeout_s: f64,
     start_ok: impl Fn(DVec3) -> bool,
 ) -> Vec<Scenario> {
+    draw_moves_where(seed, n, payload, timeout_s, start_ok, |s, t| {
+        (t - s).length() >= min_dist
+    })
+}
+
+/// `n` seeded single moves from rest whose start passes `start_ok` and whose start and target
+/// pass `move_ok`: a start that fails is skipped before the target is drawn (so [`draw_moves`]
+/// keeps the draws it always made).
+fn draw_moves_where(
+    seed: u64,
+    n: usize,
+    payload: f64,
+    timeout_s: f64,
+    start_ok: impl Fn(DVec3) -> bool,
+    move_ok: impl Fn(DVec3, DVec3) -> bool,
+) -> Vec<Scenario> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut out = Vec::with_capacity(n);
     while out.len() < n {
@@ -60,11 +76,45 @@ fn draw_moves(
             continue;
         }
         let (target, c) = random_move(&mut rng);
-        if (target - start).length() >= min_dist {
+        if move_ok(start, target) {
             out.push(single_move(start, target, c, payload, timeout_s));
         }
     }
     out
+}
+
+/// The straight line's nearest approach to the yaw axis (world z), m: the distance from the
+/// axis of the point of the segment `a`–`b` nearest to it in the horizontal plane.
+pub fn line_rho(a: DVec3, b: DVec3) -> f64 {
+    let (a, d) = (a.truncate(), (b - a).truncate());
+    let len2 = d.length_squared();
+    let t = if len2 > 0.0 {
+        (-a.dot(d) / len2).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    (a + t * d).length()
+}
+
+/// Moves of the cross set ([`cross_moves`]): the straight line passes within this distance of
+/// the yaw axis, m. Where the frozen networks miss the goals: of R13's 4000 screen
+/// moves, the 325 whose line passes within 0.15 m missed 106 times, the 2262 that keep 0.3 m
+/// away 10 times (docs/learning.md).
+pub const CROSS_RHO_M: f64 = 0.15;
+
+/// `n` seeded moves from rest whose straight line passes within [`CROSS_RHO_M`] of the yaw
+/// axis (the yaw joint must turn fast, about speed / distance, as the tip passes it); start,
+/// target and C are drawn as in [`random_moves`], and the draws whose line keeps farther away
+/// are skipped.
+pub fn cross_moves(seed: u64, n: usize, payload: f64, timeout_s: f64) -> Vec<Scenario> {
+    draw_moves_where(
+        seed,
+        n,
+        payload,
+        timeout_s,
+        |_| true,
+        |s, t| line_rho(s, t) <= CROSS_RHO_M,
+    )
 }
 
 /// One validation move: the network against the teacher.
@@ -163,6 +213,9 @@ pub enum MoveSet {
     /// Long moves from rest near the yaw axis ([`axis_moves`]), where the arm hangs or stands
     /// and the yaw joint's inertia nearly vanishes.
     Axis,
+    /// Moves whose straight line passes within [`CROSS_RHO_M`] of the yaw axis
+    /// ([`cross_moves`]), where the yaw joint turns fastest.
+    Cross,
 }
 
 /// The validation moves of `set`: seeded, from rest, carrying `payload` kg (the network is not
@@ -178,6 +231,7 @@ pub fn validation_moves(
         MoveSet::Random => random_moves(seed, n, payload, timeout_s),
         MoveSet::Long => draw_moves(seed, n, LONG_MOVE_M, payload, timeout_s, |_| true),
         MoveSet::Axis => draw_moves(seed, n, LONG_MOVE_M, payload, timeout_s, near_axis),
+        MoveSet::Cross => cross_moves(seed, n, payload, timeout_s),
     }
 }
 
@@ -220,6 +274,8 @@ pub struct DaggerRound {
     /// Extra long moves from rest near the yaw axis ([`axis_moves`]), no payload, frozen: the
     /// hanging starts where the shipped R8e lost the arm in the hour soak (docs/soak.md).
     pub axis: usize,
+    /// Extra moves whose line passes near the yaw axis ([`cross_moves`]), no payload, frozen.
+    pub cross: usize,
     /// Extra moves with a payload drawn from [0, 2] kg, half of them long, driven by the
     /// *adaptive* network (the states it visits while it learns a load are the ones the service
     /// meets in pick-and-place; the labels stay the nominal teacher's).
@@ -274,6 +330,7 @@ pub fn dagger_round(net: &RbfNetwork, seed: u64, r: &DaggerRound) -> Dataset {
     scenarios.extend(long_moves(seed ^ 0x10_4e, r.long, LONG_MOVE_M, 8.0));
     // Drawn from their own stream: no axis moves leaves every other move as it was.
     scenarios.extend(axis_moves(seed ^ 0xa_c15, r.axis, LONG_MOVE_M, 8.0));
+    scenarios.extend(cross_moves(seed ^ 0xc_2055, r.cross, 0.0, 8.0));
     if r.payload > 0 {
         let half = r.payload / 2;
         let mut loaded = random_moves(seed ^ 0x9a_710a, r.payload - half, 0.0, 8.0);
@@ -363,8 +420,38 @@ mod tests {
         assert!(a.iter().any(|sc| sc.start[2] < 0.0) && a.iter().any(|sc| sc.start[2] > 0.0));
     }
 
-    /// `validate --set`: random is the documented set's draw; long and axis are the DAgger
-    /// draws of the same seed, with the payload asked for.
+    #[test]
+    fn cross_moves_pass_near_the_yaw_axis() {
+        // line_rho: through the axis, beside it, and a segment that ends before its nearest point.
+        let d = |x, y, z| DVec3::new(x, y, z);
+        assert!(line_rho(d(0.3, 0.0, 0.0), d(-0.3, 0.0, 0.5)) < 1e-12);
+        assert!((line_rho(d(0.3, 0.2, 0.0), d(-0.3, 0.2, -0.4)) - 0.2).abs() < 1e-12);
+        assert!((line_rho(d(0.3, 0.4, 0.0), d(0.6, 0.4, 0.0)) - 0.5).abs() < 1e-12);
+        let c = cross_moves(3, 40, 0.0, 8.0);
+        assert_eq!(c.len(), 40);
+        for sc in &c {
+            let s = DVec3::from_array(sc.start);
+            let t = DVec3::from_array(sc.moves[0].target);
+            assert!(workspace::contains(s) && workspace::contains(t));
+            assert!(line_rho(s, t) <= CROSS_RHO_M);
+            assert!(!sc.adapt && sc.moves[0].payload_kg == 0.0);
+        }
+        // The uniform draw mostly keeps farther away: the cross set is a region, not all moves.
+        let r = random_moves(3, 200, 0.0, 8.0);
+        let near = r
+            .iter()
+            .filter(|sc| {
+                line_rho(
+                    DVec3::from_array(sc.start),
+                    DVec3::from_array(sc.moves[0].target),
+                ) <= CROSS_RHO_M
+            })
+            .count();
+        assert!(near > 0 && near < 60, "{near} of 200 near the axis");
+    }
+
+    /// `validate --set`: random is the documented set's draw; long, axis and cross are the
+    /// DAgger draws of the same seed, with the payload asked for.
     #[test]
     fn validation_sets_draw_what_they_say() {
         let starts = |v: &[Scenario]| v.iter().map(|sc| sc.start).collect::<Vec<_>>();
@@ -379,5 +466,7 @@ mod tests {
             assert_eq!(sc.moves[0].target, p.moves[0].target);
             assert_eq!(sc.moves[0].payload_kg, 1.5);
         }
+        let x = validation_moves(MoveSet::Cross, 9, 10, 0.0, 15.0);
+        assert_eq!(starts(&x), starts(&cross_moves(9, 10, 0.0, 15.0)));
     }
 }
