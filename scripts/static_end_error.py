@@ -14,14 +14,17 @@ alone would cause; and the error binned by shoulder pitch q2 (where the rare pos
 
 An analysis aid (docs/learning.md), not part of the service or the tests.
 """
+import os
 import sys
 
 import numpy as np
-from safetensors.numpy import load_file
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from rbf_model import Model  # noqa: E402
 
 
 def main(model_path, data_path, rows=3000, seed=0):
-    m = load_file(model_path)
+    f = Model(model_path)
     raw = open(data_path, "rb").read()
     if raw[:8] != b"REACHDAT":
         sys.exit(f"{data_path}: not a binary data file of reach-controller generate (.bin)")
@@ -30,16 +33,6 @@ def main(model_path, data_path, rows=3000, seed=0):
     x, y = d[:, :10], d[:, 10:]
     rest = (np.linalg.norm(x[:, 6:9], axis=1) < 0.002) & (np.linalg.norm(x[:, 3:6], axis=1) < 0.02)
     x, y = x[rest], y[rest]
-    c, g = m["centers"], m["gamma"][0]
-
-    def f(xx):
-        out = []
-        for i in range(0, len(xx), 2000):
-            xn = (xx[i:i + 2000] - m["input_mean"]) / m["input_scale"]
-            r2 = (xn**2).sum(1)[:, None] + (c**2).sum(1)[None] - 2 * xn @ c.T
-            out.append(np.exp(-g * np.maximum(r2, 0)) @ m["weights"] + m["bias"])
-        return np.vstack(out) * m["output_scale"] + m["output_mean"]
-
     err = f(x) - y
     print(f"{model_path}: {len(x)} rows at rest on the target in {data_path}")
     print("torque error |f - tau| per joint, Nm (median / 90 % / 99 % / max; RMS):")

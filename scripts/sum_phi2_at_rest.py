@@ -8,10 +8,13 @@ Over the rows at rest on the target (|e| < 2 mm, |q̇| < 0.01 rad/s) prints each
 and 10th–90th percentile of Σφ² (φ = exp(−γ‖x_n − c‖²), x_n the row normalised as the model
 does, SPEC §7). An analysis aid, not part of the service or the tests. Needs numpy, safetensors.
 """
+import os
 import sys
 
 import numpy as np
-from safetensors.numpy import load_file
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from rbf_model import Model  # noqa: E402
 
 if len(sys.argv) < 3:
     sys.exit("usage: sum_phi2_at_rest.py DATA.csv MODEL.safetensors [...]")
@@ -20,15 +23,9 @@ rest = x[(np.linalg.norm(x[:, 6:9], axis=1) < 2e-3) & (np.linalg.norm(x[:, 3:6],
 if len(rest) == 0:
     sys.exit(f"{sys.argv[1]}: no rows at rest on the target")
 for path in sys.argv[2:]:
-    m = load_file(path)
-    c, g = m["centers"], m["gamma"][0]
-    xn = (rest - m["input_mean"]) / m["input_scale"]
-    s = []
-    for b in np.array_split(xn, max(1, len(xn) // 500)):
-        d2 = (b**2).sum(1)[:, None] + (c**2).sum(1)[None, :] - 2 * b @ c.T
-        s.append((np.exp(-g * np.maximum(d2, 0)) ** 2).sum(1))
-    s = np.concatenate(s)
+    m = Model(path)
+    s = np.concatenate([(p**2).sum(1) for _, p in m.phi(rest)])
     print(
-        f"{path}: N = {len(c)}, {len(s)} rows at rest: Σφ² median {np.median(s):.0f}, "
+        f"{path}: N = {len(m.centers)}, {len(s)} rows at rest: Σφ² median {np.median(s):.0f}, "
         f"p10–p90 {np.percentile(s, 10):.0f}–{np.percentile(s, 90):.0f}"
     )

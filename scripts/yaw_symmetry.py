@@ -17,34 +17,20 @@ front half).
 An analysis aid (docs/learning.md), not part of the service or the tests. Needs numpy and
 safetensors.
 """
+import os
 import sys
 
 import numpy as np
-from safetensors.numpy import load_file
 
-
-def network(path):
-    m = load_file(path)
-    c, w, b, g = m["centers"], m["weights"], m["bias"], m["gamma"][0]
-    im, isc, om, osc = m["input_mean"], m["input_scale"], m["output_mean"], m["output_scale"]
-    cc = (c * c).sum(1)[None, :]
-
-    def f(x):
-        out = []
-        for i in range(0, len(x), 2000):
-            xn = (x[i : i + 2000] - im) / isc
-            d2 = (xn * xn).sum(1)[:, None] - 2 * xn @ c.T + cc
-            out.append(np.exp(-g * d2) @ w + b)
-        return om + osc * np.vstack(out)
-
-    return f
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from rbf_model import Model  # noqa: E402
 
 
 def main(model, data, phi_max=0.5, rows=6000):
     d = np.loadtxt(data, delimiter=",", skiprows=1)
     d = d[np.random.default_rng(0).choice(len(d), min(rows, len(d)), replace=False)]
     x, tau = d[:, :10], d[:, 10:13]
-    f = network(model)
+    f = Model(model)
     base = f(x)
     lo, hi = np.percentile(x[:, 0], [1, 99])
     dev = np.zeros_like(base)

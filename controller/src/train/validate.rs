@@ -97,9 +97,8 @@ pub fn line_rho(a: DVec3, b: DVec3) -> f64 {
 }
 
 /// Moves of the cross set ([`cross_moves`]): the straight line passes within this distance of
-/// the yaw axis, m. Where the frozen networks miss the goals: of R13's 4000 screen
-/// moves, the 325 whose line passes within 0.15 m missed 106 times, the 2262 that keep 0.3 m
-/// away 10 times (docs/learning.md).
+/// the yaw axis, m: the band where the frozen networks miss the goals most
+/// (`scripts/axis_tails.py`, docs/learning.md).
 pub const CROSS_RHO_M: f64 = 0.15;
 
 /// `n` seeded moves from rest whose straight line passes within [`CROSS_RHO_M`] of the yaw

@@ -1,0 +1,35 @@
+"""A model file's RBF network (SPEC §7) in numpy, for the analysis scripts.
+
+    from rbf_model import Model
+    m = Model("models/default.safetensors")
+    tau = m(x)                 # torques of the rows of raw inputs x [n, 10]
+    for rows, phi in m.phi(x):  # φ = exp(−γ‖x_n − c‖²) of a block of rows, [rows, N]
+        ...
+
+Rows are taken in blocks so that the [rows, N] kernel stays small. Needs numpy and safetensors.
+"""
+import numpy as np
+from safetensors.numpy import load_file
+
+BLOCK = 2000
+
+
+class Model:
+    def __init__(self, path):
+        m = load_file(path)
+        self.centers, self.gamma = m["centers"], m["gamma"][0]
+        self.weights, self.bias = m["weights"], m["bias"]
+        self.input_mean, self.input_scale = m["input_mean"], m["input_scale"]
+        self.output_mean, self.output_scale = m["output_mean"], m["output_scale"]
+        self._cc = (self.centers**2).sum(1)[None, :]
+
+    def phi(self, x):
+        """Yields (slice of rows, φ of those rows) block by block."""
+        for i in range(0, len(x), BLOCK):
+            xn = (x[i : i + BLOCK] - self.input_mean) / self.input_scale
+            d2 = (xn**2).sum(1)[:, None] + self._cc - 2 * xn @ self.centers.T
+            yield slice(i, i + len(xn)), np.exp(-self.gamma * np.maximum(d2, 0))
+
+    def __call__(self, x):
+        out = [p @ self.weights + self.bias for _, p in self.phi(x)]
+        return np.vstack(out) * self.output_scale + self.output_mean
