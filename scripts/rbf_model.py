@@ -6,8 +6,14 @@
     for rows, phi in m.phi(x):  # φ = exp(−γ‖x_n − c‖²) of a block of rows, [rows, N]
         ...
 
-Rows are taken in blocks so that the [rows, N] kernel stays small. Needs numpy and safetensors.
+Rows are taken in blocks so that the [rows, N] kernel stays small. x is SPEC §3's input (world
+frame); a model whose metadata says `input_frame = "arm"` (format version 2) turns each row's tip
+error by −q1 and drops q1 first, as `reach_shared::rbf::InputFrame::Arm` does. Needs numpy and
+safetensors.
 """
+import json
+import struct
+
 import numpy as np
 from safetensors.numpy import load_file
 
@@ -22,11 +28,28 @@ class Model:
         self.input_mean, self.input_scale = m["input_mean"], m["input_scale"]
         self.output_mean, self.output_scale = m["output_mean"], m["output_scale"]
         self._cc = (self.centers**2).sum(1)[None, :]
+        with open(path, "rb") as f:
+            (size,) = struct.unpack("<Q", f.read(8))
+            meta = json.loads(f.read(size)).get("__metadata__", {})
+        self.frame = meta.get("input_frame", "world")
+        if self.frame not in ("world", "arm"):
+            raise ValueError(f"{path}: input_frame {self.frame!r} is not world or arm")
+
+    def frame_input(self, x):
+        """x in the network's frame (a copy for the arm frame, x itself for the world)."""
+        if self.frame == "world":
+            return x
+        a = np.array(x, dtype=float)
+        s, c = np.sin(x[:, 0]), np.cos(x[:, 0])
+        a[:, 0] = 0.0
+        a[:, 6] = c * x[:, 6] + s * x[:, 7]
+        a[:, 7] = -s * x[:, 6] + c * x[:, 7]
+        return a
 
     def phi(self, x):
         """Yields (slice of rows, φ of those rows) block by block."""
         for i in range(0, len(x), BLOCK):
-            xn = (x[i : i + BLOCK] - self.input_mean) / self.input_scale
+            xn = (self.frame_input(x[i : i + BLOCK]) - self.input_mean) / self.input_scale
             d2 = (xn**2).sum(1)[:, None] + self._cc - 2 * xn @ self.centers.T
             yield slice(i, i + len(xn)), np.exp(-self.gamma * np.maximum(d2, 0))
 

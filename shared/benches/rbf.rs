@@ -29,6 +29,7 @@ fn network(n: usize) -> RbfNetwork {
         input_scale: [1.0; DIM],
         output_mean: [0.0; OUT],
         output_scale: [1.0; OUT],
+        frame: Default::default(),
     })
 }
 

@@ -2,6 +2,12 @@
 //! `bias` [3], `gamma` [1], `input_mean` [10], `input_scale` [10], `output_mean` [3],
 //! `output_scale` [3]; metadata `format` = "reach-rbf", `format_version` and the training settings.
 //!
+//! Version 1 is SPEC §7 as written: the network reads x of SPEC §3 (world frame). Version 2 adds
+//! the metadata key `input_frame` (`"world"` or `"arm"`, [`InputFrame`]): an `"arm"` network turns
+//! the tip error by −q1 and drops q1 before normalising. A world-frame model is still written as
+//! version 1 (the same bytes as before version 2 existed), so a reader of version 1 only refuses
+//! exactly the files it would misread.
+//!
 //! Loading checks everything a corrupt or foreign file can get wrong and names the problem.
 
 use std::collections::HashMap;
@@ -10,10 +16,13 @@ use std::path::Path;
 use safetensors::SafeTensors;
 use safetensors::tensor::{Dtype, TensorView};
 
-use crate::rbf::{DIM, OUT, RbfNetwork, RbfParams};
+use crate::rbf::{DIM, InputFrame, OUT, RbfNetwork, RbfParams};
 
 pub const FORMAT: &str = "reach-rbf";
+/// The version written for a world-frame model (SPEC §7 as written).
 pub const FORMAT_VERSION: &str = "1";
+/// The version written for a model with another [`InputFrame`] (metadata `input_frame`).
+pub const FORMAT_VERSION_FRAME: &str = "2";
 
 /// A model file that could not be used, with what is wrong.
 #[derive(Debug, thiserror::Error)]
@@ -43,7 +52,7 @@ pub enum ModelError {
         problem: String,
     },
     #[error(
-        "model format version {found:?} is not supported (this build reads version {FORMAT_VERSION} of `{FORMAT}`)"
+        "model format version {found:?} is not supported (this build reads versions {FORMAT_VERSION} and {FORMAT_VERSION_FRAME} of `{FORMAT}`)"
     )]
     Version { found: String },
     #[error("cannot write model {path}: {source}")]
@@ -102,15 +111,40 @@ impl Model {
         let (_, meta) =
             SafeTensors::read_metadata(bytes).map_err(|e| ModelError::Corrupt(e.to_string()))?;
         let metadata: HashMap<String, String> = meta.metadata().clone().unwrap_or_default();
-        match metadata.get("format_version") {
-            Some(v) if v == FORMAT_VERSION => {}
+        let frame = match metadata.get("format_version") {
+            Some(v) if v == FORMAT_VERSION => match metadata.get("input_frame").map(String::as_str)
+            {
+                None | Some("world") => InputFrame::World,
+                Some(f) => {
+                    return Err(ModelError::Invalid {
+                        field: "input_frame",
+                        problem: format!(
+                            "{f:?} in a version {FORMAT_VERSION} file (version {FORMAT_VERSION} is world-frame only)"
+                        ),
+                    });
+                }
+            },
+            Some(v) if v == FORMAT_VERSION_FRAME => {
+                let Some(f) = metadata.get("input_frame") else {
+                    return Err(ModelError::Invalid {
+                        field: "input_frame",
+                        problem: format!(
+                            "missing (version {FORMAT_VERSION_FRAME} files name their input frame)"
+                        ),
+                    });
+                };
+                InputFrame::from_name(f).ok_or_else(|| ModelError::Invalid {
+                    field: "input_frame",
+                    problem: format!("{f:?} is not \"world\" or \"arm\""),
+                })?
+            }
             Some(v) => return Err(ModelError::Version { found: v.clone() }),
             None => {
                 return Err(ModelError::Version {
                     found: "(none: metadata has no format_version)".into(),
                 });
             }
-        }
+        };
         let st = SafeTensors::deserialize(bytes).map_err(|e| ModelError::Corrupt(e.to_string()))?;
         let c = tensor(&st, "centers")?;
         let n = match c.shape() {
@@ -167,6 +201,7 @@ impl Model {
                 input_scale,
                 output_mean,
                 output_scale,
+                frame,
             },
             metadata,
         })
@@ -210,7 +245,16 @@ impl Model {
             .map(|(k, v)| (k.clone(), v.clone()))
             .collect();
         meta.insert("format".into(), FORMAT.into());
-        meta.insert("format_version".into(), FORMAT_VERSION.into());
+        match p.frame {
+            InputFrame::World => {
+                meta.remove("input_frame");
+                meta.insert("format_version".into(), FORMAT_VERSION.into());
+            }
+            f => {
+                meta.insert("input_frame".into(), f.name().into());
+                meta.insert("format_version".into(), FORMAT_VERSION_FRAME.into());
+            }
+        }
         let mut header = serde_json::Map::new();
         header.insert(
             "__metadata__".into(),

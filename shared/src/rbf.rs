@@ -24,6 +24,62 @@ pub const DIM: usize = 10;
 /// Output dimension: τ (3).
 pub const OUT: usize = 3;
 
+/// The frame the network sees the tip error in (model metadata `input_frame`).
+///
+/// The arm is symmetric about its yaw axis (world z: SPEC §1 puts gravity along it and joint 1
+/// on it), and so is the teacher: turn a state by φ about the axis (q1 + φ, r − r_d turned by φ)
+/// and its torque does not change. In the world frame ([`InputFrame::World`], SPEC §3 as
+/// written) a Gaussian network has to learn that symmetry from data, tiling q1 and the error's
+/// direction together; near the yaw axis, where q1 turns fastest, its data run thin and most of
+/// its misses are (docs/learning.md, "Where the misses are"). [`InputFrame::Arm`] builds the
+/// symmetry in: before normalising, the error is turned by −q1 into the frame of the arm's
+/// vertical plane and q1 is dropped (set to 0, a constant column), so every yaw angle shares the
+/// same centers. The network still takes SPEC §3's x; only the file's metadata says which frame
+/// its centers live in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum InputFrame {
+    /// x as SPEC §3 gives it (format version 1).
+    #[default]
+    World,
+    /// [0, q2, q3, q̇, Rz(−q1)(r − r_d), C] (format version 2, `input_frame = "arm"`).
+    Arm,
+}
+
+impl InputFrame {
+    /// The metadata value.
+    pub fn name(self) -> &'static str {
+        match self {
+            InputFrame::World => "world",
+            InputFrame::Arm => "arm",
+        }
+    }
+
+    /// Parses the metadata value.
+    pub fn from_name(s: &str) -> Option<Self> {
+        match s {
+            "world" => Some(InputFrame::World),
+            "arm" => Some(InputFrame::Arm),
+            _ => None,
+        }
+    }
+
+    /// x (SPEC §3) in this frame; `World` returns it unchanged (the same bits).
+    #[inline]
+    pub fn apply(self, x: &[f64; DIM]) -> [f64; DIM] {
+        match self {
+            InputFrame::World => *x,
+            InputFrame::Arm => {
+                let (s, c) = libm::sincos(x[0]);
+                let mut a = *x;
+                a[0] = 0.0;
+                a[6] = c * x[6] + s * x[7];
+                a[7] = -s * x[6] + c * x[7];
+                a
+            }
+        }
+    }
+}
+
 /// Fused multiply-add, exactly rounded on every platform: the FMA instruction where the kernels
 /// are compiled for it, else the (correctly rounded) library `fma`. So the kernels below give the
 /// same bits with or without hardware FMA, with or without std.
@@ -488,6 +544,8 @@ pub struct RbfNetwork {
     pub input_scale: [f64; DIM],
     pub output_mean: [f64; OUT],
     pub output_scale: [f64; OUT],
+    /// The frame of the tip error the centers live in.
+    pub frame: InputFrame,
     /// Scratch: squared distances and kernel values of the last forward pass.
     dist: Vec<f64>,
     phi: Vec<f64>,
@@ -506,6 +564,8 @@ pub struct RbfParams {
     pub input_scale: [f64; DIM],
     pub output_mean: [f64; OUT],
     pub output_scale: [f64; OUT],
+    /// See [`InputFrame`]; `World` is SPEC §3 as written.
+    pub frame: InputFrame,
 }
 
 impl RbfNetwork {
@@ -534,6 +594,7 @@ impl RbfNetwork {
             input_scale: p.input_scale,
             output_mean: p.output_mean,
             output_scale: p.output_scale,
+            frame: p.frame,
             dist: vec![0.0; n],
             phi: vec![0.0; n],
         }
@@ -561,6 +622,7 @@ impl RbfNetwork {
             input_scale: self.input_scale,
             output_mean: self.output_mean,
             output_scale: self.output_scale,
+            frame: self.frame,
         }
     }
 
@@ -583,8 +645,10 @@ impl RbfNetwork {
         self.gamma = other.gamma;
     }
 
+    /// x (SPEC §3, world frame) turned into the network's [`InputFrame`] and normalised.
     #[inline]
     pub fn normalise_input(&self, x: &[f64; DIM]) -> [f64; DIM] {
+        let x = &self.frame.apply(x);
         let mut xn = [0.0; DIM];
         for d in 0..DIM {
             xn[d] = (x[d] - self.input_mean[d]) / self.input_scale[d];
@@ -867,7 +931,57 @@ mod tests {
             input_scale: [1.0; DIM],
             output_mean: [0.0; OUT],
             output_scale: [1.0; OUT],
+            frame: Default::default(),
         })
+    }
+
+    /// x turned by φ about the yaw axis: q1 + φ and the tip error turned by φ.
+    fn turned(x: &[f64; DIM], phi: f64) -> [f64; DIM] {
+        let (s, c) = libm::sincos(phi);
+        let mut t = *x;
+        t[0] = x[0] + phi;
+        t[6] = c * x[6] - s * x[7];
+        t[7] = s * x[6] + c * x[7];
+        t
+    }
+
+    #[test]
+    fn an_arm_frame_network_is_blind_to_the_yaw_and_a_world_one_is_not() {
+        let (mut world, mut arm) = (net(200, 3), net(200, 3));
+        arm.frame = InputFrame::Arm;
+        let x = [0.4, 0.3, -0.9, 0.5, -0.2, 0.7, 0.12, -0.05, 0.08, 0.5];
+        // World is the identity, to the bit.
+        assert_eq!(
+            InputFrame::World.apply(&x).map(f64::to_bits),
+            x.map(f64::to_bits)
+        );
+        let (w0, a0) = (world.predict(&x), arm.predict(&x));
+        let mut world_moved = 0.0f64;
+        for phi in [-1.3, -0.4, 0.01, 0.7, 2.0] {
+            let t = turned(&x, phi);
+            let (w, a) = (world.predict(&t), arm.predict(&t));
+            for o in 0..OUT {
+                assert!(
+                    (a[o] - a0[o]).abs() <= 1e-12,
+                    "φ {phi}, joint {o}: {} vs {}",
+                    a[o],
+                    a0[o]
+                );
+                world_moved = world_moved.max((w[o] - w0[o]).abs());
+            }
+        }
+        assert!(
+            world_moved > 1e-3,
+            "the world-frame network moved by {world_moved}"
+        );
+        // The arm frame drops q1 and turns e into the arm's plane: at q1 = 0 it is the identity
+        // on e, and at q1 = π/2 the world's +y is the arm's forward x.
+        let mut y = [0.0; DIM];
+        y[0] = core::f64::consts::FRAC_PI_2;
+        y[7] = 0.1;
+        let a = InputFrame::Arm.apply(&y);
+        assert_eq!(a[0], 0.0);
+        assert!((a[6] - 0.1).abs() < 1e-15 && a[7].abs() < 1e-15 && a[8] == 0.0);
     }
 
     #[test]

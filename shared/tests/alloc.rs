@@ -52,6 +52,7 @@ fn network(n: usize) -> RbfNetwork {
         input_scale: [0.8, 0.6, 0.6, 1.0, 1.0, 1.0, 0.3, 0.3, 0.3, 115.0],
         output_mean: [0.0, -20.0, -5.0],
         output_scale: [5.0, 20.0, 8.0],
+        frame: Default::default(),
     })
 }
 

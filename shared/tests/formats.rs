@@ -2,7 +2,7 @@
 
 use reach_shared::log::{self, LogRow};
 use reach_shared::model::{Model, ModelError};
-use reach_shared::rbf::RbfParams;
+use reach_shared::rbf::{InputFrame, RbfParams};
 use reach_shared::scenario::Scenario;
 
 const GOOD: &str = r#"
@@ -145,6 +145,7 @@ fn tiny_model() -> Model {
             input_scale: [1.0; 10],
             output_mean: [0.0; 3],
             output_scale: [10.0; 3],
+            frame: Default::default(),
         },
         metadata: Default::default(),
     }
@@ -205,4 +206,60 @@ fn model_bytes_do_not_depend_on_metadata_order() {
         b.metadata.insert(k.clone(), k.to_uppercase());
     }
     assert_eq!(a.to_bytes(), b.to_bytes());
+}
+
+/// `bytes` with the first `from` replaced by `to` (same length, so the header stays valid).
+fn patched(bytes: &[u8], from: &str, to: &str) -> Vec<u8> {
+    assert_eq!(from.len(), to.len());
+    let at = bytes
+        .windows(from.len())
+        .position(|w| w == from.as_bytes())
+        .unwrap_or_else(|| panic!("the header holds {from}"));
+    let mut out = bytes.to_vec();
+    out[at..at + to.len()].copy_from_slice(to.as_bytes());
+    out
+}
+
+#[test]
+fn a_world_frame_model_is_written_as_version_1_and_an_arm_frame_one_as_version_2() {
+    let world = Model::from_bytes(&tiny_model().to_bytes()).unwrap();
+    assert_eq!(world.params.frame, InputFrame::World);
+    assert!(!world.metadata.contains_key("input_frame"));
+    // A stale key cannot contradict the frame: the writer follows the parameters.
+    let mut m = tiny_model();
+    m.metadata.insert("input_frame".into(), "arm".into());
+    assert_eq!(m.to_bytes(), tiny_model().to_bytes());
+
+    let mut arm = tiny_model();
+    arm.params.frame = InputFrame::Arm;
+    let back = Model::from_bytes(&arm.to_bytes()).unwrap();
+    assert_eq!(back.params, arm.params);
+    assert_eq!(back.metadata.get("format_version").unwrap(), "2");
+    assert_eq!(back.metadata.get("input_frame").unwrap(), "arm");
+}
+
+#[test]
+fn a_bad_input_frame_is_refused_by_name() {
+    let mut arm = tiny_model();
+    arm.params.frame = InputFrame::Arm;
+    let bytes = arm.to_bytes();
+    let msg = |b: &[u8]| Model::from_bytes(b).unwrap_err().to_string();
+    let e = msg(&patched(
+        &bytes,
+        "\"input_frame\":\"arm\"",
+        "\"input_frame\":\"xyz\"",
+    ));
+    assert!(e.contains("`input_frame`") && e.contains("\"xyz\""), "{e}");
+    let e = msg(&patched(&bytes, "\"input_frame\"", "\"input_framz\""));
+    assert!(e.contains("`input_frame`") && e.contains("missing"), "{e}");
+    // A version-1 file is world-frame by definition.
+    let e = msg(&patched(
+        &bytes,
+        "\"format_version\":\"2\"",
+        "\"format_version\":\"1\"",
+    ));
+    assert!(
+        e.contains("`input_frame`") && e.contains("version 1"),
+        "{e}"
+    );
 }

@@ -24,6 +24,7 @@ fn constant_torque_net(tau: [f64; 3]) -> RbfNetwork {
         input_scale: [1.0; 10],
         output_mean: tau,
         output_scale: [1.0; 3],
+        frame: Default::default(),
     })
 }
 

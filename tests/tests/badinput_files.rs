@@ -224,6 +224,11 @@ fn bad_models() -> Vec<(&'static str, Vec<u8>, &'static str)> {
     bad_gamma.params.gamma = -1.0;
     let mut zero_scale = Model::from_bytes(&good).unwrap();
     zero_scale.params.input_scale[4] = 0.0;
+    let mut arm = Model::from_bytes(&good).unwrap();
+    arm.params.frame = reach_shared::rbf::InputFrame::Arm;
+    // The shipped model's own version (1 for a world-frame model, 2 for an arm-frame one).
+    let version = Model::from_bytes(&good).unwrap().metadata["format_version"].clone();
+    let version_pat = format!("\"format_version\":\"{version}\"");
     vec![
         ("empty.safetensors", Vec::new(), "truncated or corrupt"),
         (
@@ -248,11 +253,7 @@ fn bad_models() -> Vec<(&'static str, Vec<u8>, &'static str)> {
         ),
         (
             "version.safetensors",
-            patch_header(
-                &good,
-                "\"format_version\":\"1\"",
-                "\"format_version\":\"7\"",
-            ),
+            patch_header(&good, &version_pat, "\"format_version\":\"7\""),
             "format version \"7\"",
         ),
         (
@@ -271,6 +272,15 @@ fn bad_models() -> Vec<(&'static str, Vec<u8>, &'static str)> {
             "`centers` holds a NaN or Inf at element 3",
         ),
         ("gamma.safetensors", bad_gamma.to_bytes(), "`gamma`"),
+        (
+            "frame.safetensors",
+            patch_header(
+                &arm.to_bytes(),
+                "\"input_frame\":\"arm\"",
+                "\"input_frame\":\"xyz\"",
+            ),
+            "`input_frame` is invalid: \"xyz\"",
+        ),
         ("scale.safetensors", zero_scale.to_bytes(), "`input_scale`"),
         (
             "centers_shape.safetensors",

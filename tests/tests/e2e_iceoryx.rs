@@ -171,6 +171,7 @@ fn synthetic_model(dir: &TempDir) -> PathBuf {
         input_scale: [1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.1, 0.1, 0.1, 200.0],
         output_mean: [0.0, 0.0, 0.0],
         output_scale: [1.0, 1.0, 1.0],
+        frame: Default::default(),
     };
     let p = dir.path("synthetic.safetensors");
     Model {

@@ -260,6 +260,7 @@ pub fn synthetic_params() -> reach_shared::rbf::RbfParams {
         input_scale: [1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.1, 0.1, 0.1, 200.0],
         output_mean: [0.0, 0.0, 0.0],
         output_scale: [1.0, 1.0, 1.0],
+        frame: Default::default(),
     }
 }
 

@@ -7,7 +7,7 @@ use rand::seq::index;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use reach_shared::model::Model;
-use reach_shared::rbf::{DIM, OUT, RbfNetwork, RbfParams};
+use reach_shared::rbf::{DIM, InputFrame, OUT, RbfNetwork, RbfParams};
 use reach_svr::SvrParams;
 
 use super::data::Dataset;
@@ -51,6 +51,9 @@ pub struct FitConfig {
     /// is smooth in C, q̇ and e (nearly linear) and does not depend on the yaw q1 at rest, but it
     /// bends sharply with the pitch joints (gravity, inertia, the Jacobian's inverse).
     pub input_weights: Option<[f64; DIM]>,
+    /// The frame the network sees the tip error in ([`InputFrame`]): `Arm` turns every row's
+    /// error by −q1 and drops q1 before the z-scores, and the model says so (format version 2).
+    pub input_frame: InputFrame,
 }
 
 /// The rows that `FitConfig::epsilon_end` applies to: tip error below this, m.
@@ -77,6 +80,7 @@ impl Default for FitConfig {
             end_tube: None,
             end_c: None,
             input_weights: None,
+            input_frame: InputFrame::World,
         }
     }
 }
@@ -209,7 +213,17 @@ pub struct Fitted {
 /// Fits a network on `train` (all of its rows).
 pub fn fit(train: &Dataset, cfg: &FitConfig, meta: HashMap<String, String>) -> Fitted {
     let n = train.len();
-    let (im, mut is) = zscore(&train.x, DIM);
+    // The rows as the network sees them (a copy only when the frame turns them).
+    let rows: std::borrow::Cow<[f64]> = match cfg.input_frame {
+        InputFrame::World => (&train.x[..]).into(),
+        f => train
+            .x
+            .chunks_exact(DIM)
+            .flat_map(|r| f.apply(r.try_into().expect("DIM columns")))
+            .collect::<Vec<f64>>()
+            .into(),
+    };
+    let (im, mut is) = zscore(&rows, DIM);
     if let Some(w) = cfg.input_weights {
         for (s, w) in is.iter_mut().zip(w) {
             *s /= w;
@@ -220,7 +234,7 @@ pub fn fit(train: &Dataset, cfg: &FitConfig, meta: HashMap<String, String>) -> F
         None => zscore(&train.y, OUT),
     };
     let mut xn = vec![0.0; n * DIM];
-    for (i, r) in train.x.chunks_exact(DIM).enumerate() {
+    for (i, r) in rows.chunks_exact(DIM).enumerate() {
         for d in 0..DIM {
             xn[i * DIM + d] = (r[d] - im[d]) / is[d];
         }
@@ -334,6 +348,7 @@ pub fn fit(train: &Dataset, cfg: &FitConfig, meta: HashMap<String, String>) -> F
             input_scale: is.try_into().unwrap(),
             output_mean: om.try_into().unwrap(),
             output_scale: os.try_into().unwrap(),
+            frame: cfg.input_frame,
         },
         metadata,
     };

@@ -11,6 +11,7 @@ use std::process::ExitCode;
 
 use clap::ValueEnum;
 use reach_shared::model::Model;
+use reach_shared::rbf::InputFrame;
 
 use data::{Dataset, GenConfig};
 use fit::FitConfig;
@@ -72,6 +73,10 @@ pub struct FitArgs {
     /// (1 = plain z-scores).
     #[arg(long, value_delimiter = ',')]
     pub input_weights: Option<Vec<f64>>,
+    /// The frame the network sees the tip error in: `world` (SPEC §3 as written) or `arm` (the
+    /// error turned by −q1 and q1 dropped; model format version 2).
+    #[arg(long, value_enum, default_value_t = FrameArg::World)]
+    pub input_frame: FrameArg,
     /// Box constraint C of the SVR.
     #[arg(long, default_value_t = 100.0)]
     pub c: f64,
@@ -166,6 +171,11 @@ pub struct Overrides {
     /// q1,q2,q3,qd1,qd2,qd3,e1,e2,e3,damping (1 = plain z-scores).
     #[arg(long, value_delimiter = ',')]
     pub input_weights: Option<Vec<f64>>,
+    /// The frame every fit's network sees the tip error in: `world` (SPEC §3 as written) or
+    /// `arm` (the error turned by −q1 and q1 dropped; model format version 2); default: the
+    /// recipe's.
+    #[arg(long, value_enum)]
+    pub input_frame: Option<FrameArg>,
     /// DAgger rounds, moves per round, and recording stride.
     #[arg(long)]
     pub dagger_rounds: Option<usize>,
@@ -401,6 +411,10 @@ pub fn recipe(r: Recipe, seed: u64) -> RecipeConfig {
         // the line fell from 27 % to 4 % of the 1000-move screens. R13 (shipped) fits 30k picks
         // instead of 20k and stops at four rounds: on the screens its round 4 ends fewer moves
         // above 1 mm and off the line than R12 or its own fifth round (docs/learning.md).
+        // R14 (shipped) fits in the arm's frame (`InputFrame::Arm`: the tip error turned by
+        // −q1, q1 dropped), so that every yaw angle shares its centers, and stops at three
+        // rounds: 24 % fewer misses of the per-move goals on the screens than R13, with 27 %
+        // fewer centers, and its round 3 screened better than its round 4 (docs/learning.md).
         Recipe::Default => RecipeConfig {
             generation: GenConfig {
                 samples: 1_000_000,
@@ -416,12 +430,13 @@ pub fn recipe(r: Recipe, seed: u64) -> RecipeConfig {
                 seed,
                 epsilon_nm: Some([0.030, 0.063, 0.010]),
                 input_weights: Some(DEFAULT_INPUT_WEIGHTS),
+                input_frame: InputFrame::Arm,
                 // The whole kernel (3434 MiB at 30k rows) is cached: speed only, the result is
                 // the same at any cache size.
                 cache_mb: full_kernel_mib(DEFAULT_TRAIN_SIZE),
                 ..FitConfig::default()
             },
-            dagger_rounds: 4,
+            dagger_rounds: 3,
             dagger_moves: 600,
             dagger_stride: 20,
             dagger_long: 200,
@@ -496,6 +511,22 @@ fn check_dagger(o: &Overrides) -> Result<(), ExitCode> {
         return Err(fail("--dagger-spread must be a number from 0 to 1"));
     }
     Ok(())
+}
+
+/// `--input-frame` of `fit` and `train` ([`reach_shared::rbf::InputFrame`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum FrameArg {
+    World,
+    Arm,
+}
+
+impl From<FrameArg> for reach_shared::rbf::InputFrame {
+    fn from(f: FrameArg) -> Self {
+        match f {
+            FrameArg::World => reach_shared::rbf::InputFrame::World,
+            FrameArg::Arm => reach_shared::rbf::InputFrame::Arm,
+        }
+    }
 }
 
 /// `--input-weights` of `fit` and `train`: absent, or ten finite numbers > 0; returns them.
@@ -640,6 +671,7 @@ pub fn fit_main(a: FitArgs) -> ExitCode {
         end_tube: a.end_tube,
         end_c: a.end_c,
         input_weights,
+        input_frame: a.input_frame.into(),
         ..FitConfig::default()
     };
     let idx = fit::pick(d.len(), a.train_size, a.seed);
@@ -863,6 +895,9 @@ pub fn train_main(a: TrainArgs) -> ExitCode {
     match check_input_weights(a.over.input_weights.as_deref()) {
         Ok(w) => rc.fit.input_weights = w.or(rc.fit.input_weights),
         Err(e) => return e,
+    }
+    if let Some(f) = a.over.input_frame {
+        rc.fit.input_frame = f.into();
     }
     let recipe_name = format!("{:?}", a.recipe).to_lowercase();
     if let Some(dir) = &a.save_rounds
@@ -1199,6 +1234,61 @@ mod tests {
         }
         assert_eq!(check_input_weights(Some(&w)).ok(), Some(Some(w)));
         assert!(check_input_weights(None).is_ok_and(|w| w.is_none()));
+    }
+
+    /// `--input-frame arm`: the model says so, its centers have no q1 (the column is dropped),
+    /// it gives the same torque for a state turned about the yaw axis, and a fit on the same
+    /// rows turned is the same network (to the solver's rounding); the world fit is not blind
+    /// to the turn.
+    #[test]
+    fn an_arm_frame_fit_cannot_see_the_yaw() {
+        let (d, _) = rows_and_end_rows(9);
+        let cfg = FitConfig {
+            train_size: d.len(),
+            gamma: 0.05,
+            epsilon_nm: Some([0.3, 0.3, 0.05]),
+            input_frame: InputFrame::Arm,
+            ..FitConfig::default()
+        };
+        let turn = |x: &[f64; 10], phi: f64| {
+            let (s, c) = phi.sin_cos();
+            let mut t = *x;
+            t[0] += phi;
+            t[6] = c * x[6] - s * x[7];
+            t[7] = s * x[6] + c * x[7];
+            t
+        };
+        let mut turned = Dataset::default();
+        for i in 0..d.len() {
+            let (x, y) = d.row(i);
+            turned.push(&turn(&x, 0.3 + 0.001 * i as f64), &y);
+        }
+        let arm = fit::fit(&d, &cfg, HashMap::new()).model;
+        let arm_t = fit::fit(&turned, &cfg, HashMap::new()).model;
+        let world_cfg = FitConfig {
+            input_frame: InputFrame::World,
+            ..cfg.clone()
+        };
+        let world = fit::fit(&d, &world_cfg, HashMap::new()).model;
+        assert_eq!(arm.params.frame, InputFrame::Arm);
+        assert_eq!(world.params.frame, InputFrame::World);
+        assert!(arm.params.centers.chunks_exact(10).all(|c| c[0] == 0.0));
+        let (mut a, mut at, mut w) = (arm.network(), arm_t.network(), world.network());
+        let (mut same, mut refit, mut world_moved) = (0.0f64, 0.0f64, 0.0f64);
+        for i in (0..d.len()).step_by(7) {
+            let x = d.row(i).0;
+            let t = turn(&x, 0.8);
+            let (p, q, r) = (a.predict(&x), a.predict(&t), at.predict(&x));
+            let (u, v) = (w.predict(&x), w.predict(&t));
+            for o in 0..3 {
+                same = same.max((p[o] - q[o]).abs());
+                refit = refit.max((p[o] - r[o]).abs());
+                world_moved = world_moved.max((u[o] - v[o]).abs());
+            }
+        }
+        assert!(same < 1e-9, "turned state: {same} Nm apart");
+        assert!(refit < 1e-3, "fit on turned rows: {refit} Nm apart");
+        assert!(world_moved > 0.1, "the world fit moved {world_moved} Nm");
     }
 
     /// Share of rows still far (‖e‖ > 0.1 m) from the target.

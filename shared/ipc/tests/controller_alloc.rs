@@ -89,6 +89,7 @@ fn network(n: usize) -> RbfNetwork {
         input_scale: [1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.1, 0.1, 0.1, 200.0],
         output_mean: [0.0, 20.0, 5.0],
         output_scale: [10.0, 10.0, 10.0],
+        frame: Default::default(),
     })
 }
 
