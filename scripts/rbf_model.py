@@ -11,10 +11,8 @@ frame); a model whose metadata says `input_frame = "arm"` (format version 2) tur
 error by −q1 and drops q1 first, as `reach_shared::rbf::InputFrame::Arm` does. Needs numpy and
 safetensors.
 """
-import json
-import struct
-
 import numpy as np
+from safetensors import safe_open
 from safetensors.numpy import load_file
 
 BLOCK = 2000
@@ -28,10 +26,8 @@ class Model:
         self.input_mean, self.input_scale = m["input_mean"], m["input_scale"]
         self.output_mean, self.output_scale = m["output_mean"], m["output_scale"]
         self._cc = (self.centers**2).sum(1)[None, :]
-        with open(path, "rb") as f:
-            (size,) = struct.unpack("<Q", f.read(8))
-            meta = json.loads(f.read(size)).get("__metadata__", {})
-        self.frame = meta.get("input_frame", "world")
+        with safe_open(path, "np") as f:
+            self.frame = (f.metadata() or {}).get("input_frame", "world")
         if self.frame not in ("world", "arm"):
             raise ValueError(f"{path}: input_frame {self.frame!r} is not world or arm")
 

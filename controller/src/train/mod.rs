@@ -75,8 +75,8 @@ pub struct FitArgs {
     pub input_weights: Option<Vec<f64>>,
     /// The frame the network sees the tip error in: `world` (SPEC §3 as written) or `arm` (the
     /// error turned by −q1 and q1 dropped; model format version 2).
-    #[arg(long, value_enum, default_value_t = FrameArg::World)]
-    pub input_frame: FrameArg,
+    #[arg(long, value_parser = frame_arg(), default_value = "world")]
+    pub input_frame: InputFrame,
     /// Box constraint C of the SVR.
     #[arg(long, default_value_t = 100.0)]
     pub c: f64,
@@ -174,8 +174,8 @@ pub struct Overrides {
     /// The frame every fit's network sees the tip error in: `world` (SPEC §3 as written) or
     /// `arm` (the error turned by −q1 and q1 dropped; model format version 2); default: the
     /// recipe's.
-    #[arg(long, value_enum)]
-    pub input_frame: Option<FrameArg>,
+    #[arg(long, value_parser = frame_arg())]
+    pub input_frame: Option<InputFrame>,
     /// DAgger rounds, moves per round, and recording stride.
     #[arg(long)]
     pub dagger_rounds: Option<usize>,
@@ -513,20 +513,12 @@ fn check_dagger(o: &Overrides) -> Result<(), ExitCode> {
     Ok(())
 }
 
-/// `--input-frame` of `fit` and `train` ([`reach_shared::rbf::InputFrame`]).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum FrameArg {
-    World,
-    Arm,
-}
-
-impl From<FrameArg> for reach_shared::rbf::InputFrame {
-    fn from(f: FrameArg) -> Self {
-        match f {
-            FrameArg::World => reach_shared::rbf::InputFrame::World,
-            FrameArg::Arm => reach_shared::rbf::InputFrame::Arm,
-        }
-    }
+/// `--input-frame` of `fit` and `train`: the names of [`InputFrame`] (its metadata values).
+fn frame_arg() -> impl clap::builder::TypedValueParser<Value = InputFrame> {
+    use clap::builder::TypedValueParser;
+    let names = [InputFrame::World, InputFrame::Arm].map(InputFrame::name);
+    clap::builder::PossibleValuesParser::new(names)
+        .map(|s| InputFrame::from_name(&s).expect("one of the possible values"))
 }
 
 /// `--input-weights` of `fit` and `train`: absent, or ten finite numbers > 0; returns them.
@@ -671,7 +663,7 @@ pub fn fit_main(a: FitArgs) -> ExitCode {
         end_tube: a.end_tube,
         end_c: a.end_c,
         input_weights,
-        input_frame: a.input_frame.into(),
+        input_frame: a.input_frame,
         ..FitConfig::default()
     };
     let idx = fit::pick(d.len(), a.train_size, a.seed);
@@ -897,7 +889,7 @@ pub fn train_main(a: TrainArgs) -> ExitCode {
         Err(e) => return e,
     }
     if let Some(f) = a.over.input_frame {
-        rc.fit.input_frame = f.into();
+        rc.fit.input_frame = f;
     }
     let recipe_name = format!("{:?}", a.recipe).to_lowercase();
     if let Some(dir) = &a.save_rounds
