@@ -84,7 +84,8 @@ impl Default for AdaptConfig {
         // about a fifth as much (Σφ² ≈ 1450 at rest): the loop gain of R11 at 6e-5. At R11's
         // 6e-5, R12 learned 2 kg too slowly (8 of 300 fresh moves more than 10 % late). R13
         // (30k picks) touches 1.26× R12's Σφ² and keeps 3e-4 (300 of 300 fresh moves ok at
-        // 0, 1 and 2 kg), and so does R14 (the arm frame; about R13's Σφ², 300 of 300 again).
+        // 0, 1 and 2 kg), and so do R14 (the arm frame; about R13's Σφ², 300 of 300 again)
+        // and R15 (1.21× R14's Σφ², 300 of 300).
         // Centers and γ stay fixed: moving them at even 1e-6 lost 5× more arms on 300 seeded
         // moves (docs/adaptation.md), and fixed they cost a third of the step.
         AdaptConfig {

@@ -408,13 +408,17 @@ pub fn recipe(r: Recipe, seed: u64) -> RecipeConfig {
         // the z-scored inputs (`FitConfig::input_weights`): the kernel is 2–3× narrower in the
         // joint angles and 1.4–2× wider in the speeds and the tip error, which halves the
         // centers and cuts the held-out RMSE 2–3× on the base fit; paths more than 10 mm off
-        // the line fell from 27 % to 4 % of the 1000-move screens. R13 (shipped) fits 30k picks
+        // the line fell from 27 % to 4 % of the 1000-move screens. R13 fits 30k picks
         // instead of 20k and stops at four rounds: on the screens its round 4 ends fewer moves
         // above 1 mm and off the line than R12 or its own fifth round (docs/learning.md).
-        // R14 (shipped) fits in the arm's frame (`InputFrame::Arm`: the tip error turned by
+        // R14 fits in the arm's frame (`InputFrame::Arm`: the tip error turned by
         // −q1, q1 dropped), so that every yaw angle shares its centers, and stops at three
         // rounds: 24 % fewer misses of the per-move goals on the screens than R13, with 27 %
         // fewer centers, and its round 3 screened better than its round 4 (docs/learning.md).
+        // R15 (shipped) adds 200 moves across the yaw axis to every DAgger round
+        // (`dagger_cross`; in the world frame they thinned the rest of the model, in the arm
+        // frame they no longer do) and stops at four rounds: 119 misses of the per-move goals
+        // on the screens against R14's 149, 20 moves above 1 mm against 44 (docs/learning.md).
         Recipe::Default => RecipeConfig {
             generation: GenConfig {
                 samples: 1_000_000,
@@ -436,12 +440,12 @@ pub fn recipe(r: Recipe, seed: u64) -> RecipeConfig {
                 cache_mb: full_kernel_mib(DEFAULT_TRAIN_SIZE),
                 ..FitConfig::default()
             },
-            dagger_rounds: 3,
+            dagger_rounds: 4,
             dagger_moves: 600,
             dagger_stride: 20,
             dagger_long: 200,
             dagger_axis: 0,
-            dagger_cross: 0,
+            dagger_cross: 200,
             dagger_payload: 200,
             dagger_max_speed: 20.0,
             dagger_eta: validate::DAGGER_ETA,
