@@ -111,35 +111,27 @@ impl Model {
         let (_, meta) =
             SafeTensors::read_metadata(bytes).map_err(|e| ModelError::Corrupt(e.to_string()))?;
         let metadata: HashMap<String, String> = meta.metadata().clone().unwrap_or_default();
-        let frame = match metadata.get("format_version") {
-            Some(v) if v == FORMAT_VERSION => match metadata.get("input_frame").map(String::as_str)
-            {
-                None | Some("world") => InputFrame::World,
-                Some(f) => {
-                    return Err(ModelError::Invalid {
-                        field: "input_frame",
-                        problem: format!(
-                            "{f:?} in a version {FORMAT_VERSION} file (version {FORMAT_VERSION} is world-frame only)"
-                        ),
-                    });
-                }
-            },
-            Some(v) if v == FORMAT_VERSION_FRAME => {
-                let Some(f) = metadata.get("input_frame") else {
-                    return Err(ModelError::Invalid {
-                        field: "input_frame",
-                        problem: format!(
-                            "missing (version {FORMAT_VERSION_FRAME} files name their input frame)"
-                        ),
-                    });
-                };
-                InputFrame::from_name(f).ok_or_else(|| ModelError::Invalid {
-                    field: "input_frame",
-                    problem: format!("{f:?} is not \"world\" or \"arm\""),
-                })?
+        let invalid_frame = |problem: String| ModelError::Invalid {
+            field: "input_frame",
+            problem,
+        };
+        let version = metadata.get("format_version").map(String::as_str);
+        let frame = match (version, metadata.get("input_frame").map(String::as_str)) {
+            (Some(FORMAT_VERSION), None | Some("world")) => InputFrame::World,
+            (Some(FORMAT_VERSION), Some(f)) => {
+                return Err(invalid_frame(format!(
+                    "{f:?} in a version {FORMAT_VERSION} file (version {FORMAT_VERSION} is world-frame only)"
+                )));
             }
-            Some(v) => return Err(ModelError::Version { found: v.clone() }),
-            None => {
+            (Some(FORMAT_VERSION_FRAME), None) => {
+                return Err(invalid_frame(format!(
+                    "missing (version {FORMAT_VERSION_FRAME} files name their input frame)"
+                )));
+            }
+            (Some(FORMAT_VERSION_FRAME), Some(f)) => InputFrame::from_name(f)
+                .ok_or_else(|| invalid_frame(format!("{f:?} is not \"world\" or \"arm\"")))?,
+            (Some(v), _) => return Err(ModelError::Version { found: v.into() }),
+            (None, _) => {
                 return Err(ModelError::Version {
                     found: "(none: metadata has no format_version)".into(),
                 });

@@ -46,6 +46,9 @@ pub enum InputFrame {
 }
 
 impl InputFrame {
+    /// Every frame, in the order the CLI and the errors list them.
+    pub const ALL: [InputFrame; 2] = [InputFrame::World, InputFrame::Arm];
+
     /// The metadata value.
     pub fn name(self) -> &'static str {
         match self {
@@ -56,11 +59,7 @@ impl InputFrame {
 
     /// Parses the metadata value.
     pub fn from_name(s: &str) -> Option<Self> {
-        match s {
-            "world" => Some(InputFrame::World),
-            "arm" => Some(InputFrame::Arm),
-            _ => None,
-        }
+        Self::ALL.into_iter().find(|f| f.name() == s)
     }
 
     /// x (SPEC §3) in this frame; `World` returns it unchanged (the same bits).

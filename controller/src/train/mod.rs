@@ -520,8 +520,7 @@ fn check_dagger(o: &Overrides) -> Result<(), ExitCode> {
 /// `--input-frame` of `fit` and `train`: the names of [`InputFrame`] (its metadata values).
 fn frame_arg() -> impl clap::builder::TypedValueParser<Value = InputFrame> {
     use clap::builder::TypedValueParser;
-    let names = [InputFrame::World, InputFrame::Arm].map(InputFrame::name);
-    clap::builder::PossibleValuesParser::new(names)
+    clap::builder::PossibleValuesParser::new(InputFrame::ALL.map(InputFrame::name))
         .map(|s| InputFrame::from_name(&s).expect("one of the possible values"))
 }
 
