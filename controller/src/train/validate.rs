@@ -167,13 +167,16 @@ pub fn worst(v: impl IntoIterator<Item = f64>) -> f64 {
     })
 }
 
-/// Runs every move with the frozen network and with the teacher.
+/// Runs every move with the frozen network and with the teacher. Each move is a run of its own,
+/// so its metrics are renumbered by the move's place in `moves` (`validate --json`'s `index`).
 pub fn compare(net: &RbfNetwork, moves: &[Scenario]) -> (Vec<Compared>, Summary) {
     let rows: Vec<Compared> = moves
         .par_iter()
-        .map(|sc| {
-            let run = |mut c: Controller| {
-                sim::simulate(sc, &mut c, PlantOptions::default(), |_| Ok::<(), ()>(()))
+        .enumerate()
+        .map(|(i, sc)| {
+            let run = |mut c: Controller| MoveMetrics {
+                index: i as u32,
+                ..sim::simulate(sc, &mut c, PlantOptions::default(), |_| Ok::<(), ()>(()))
                     .unwrap()
                     .moves[0]
             };
@@ -447,6 +450,24 @@ mod tests {
             })
             .count();
         assert!(near > 0 && near < 60, "{near} of 200 near the axis");
+    }
+
+    /// Every move of a compared set runs on its own, yet its figures carry its place in the set
+    /// (`validate --json`'s `index`), for the network and the teacher alike.
+    #[test]
+    fn compared_moves_are_numbered_by_their_place_in_the_set() {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../models/default.safetensors");
+        let model = reach_shared::model::Model::load(std::path::Path::new(path)).unwrap();
+        // Short timeouts: only the numbering is asked about, not the reach.
+        let moves = random_moves(2024, 4, 0.0, 0.02);
+        let (rows, s) = compare(&model.network(), &moves);
+        assert_eq!(s.moves, 4);
+        for (i, r) in rows.iter().enumerate() {
+            assert_eq!((r.net.index, r.teacher.index), (i as u32, i as u32));
+            // The metrics' start is the tip at the IK's rest pose: the drawn start to rounding.
+            let d = DVec3::from_array(r.net.start) - DVec3::from_array(moves[i].start);
+            assert!(d.length() < 1e-12, "move {i} starts {d:?} off its draw");
+        }
     }
 
     /// `validate --set`: random is the documented set's draw; long, axis and cross are the
