@@ -43,6 +43,13 @@ pub struct FitConfig {
     /// (docs/learning.md), and a larger C everywhere changes the transients too. Not combined
     /// with `epsilon_end` or `end_tube`.
     pub end_c: Option<f64>,
+    /// The box constraint C of the rows whose tip is within [`AXIS_C_RHO_M`] of the yaw axis
+    /// ([`near_axis`]) instead of `c` (or of `end_c`, where a row is near both); `None`: `c`.
+    /// There a yaw torque error turns into a tip error about 1/ρ times larger (the yaw
+    /// inertia goes as ρ², the lever as ρ), and the teacher's torques there are tens of Nm, so
+    /// the fit the box allows is far coarser than the tip needs (docs/learning.md). Not
+    /// combined with `epsilon_end` or `end_tube`.
+    pub axis_c: Option<f64>,
     /// A weight per input column on the z-scored inputs (the model's `input_scale` becomes the
     /// column's deviation divided by its weight); `None`: 1 everywhere, plain z-scores. With
     /// one γ the Gaussian kernel is isotropic in the scaled inputs, so a weight is the inverse
@@ -64,6 +71,16 @@ pub fn near_end(x: &[f64]) -> bool {
     super::data::speed_and_error(x).1 < END_RADIUS_M
 }
 
+/// The rows that `FitConfig::axis_c` applies to: tip within this of the yaw axis, m.
+pub const AXIS_C_RHO_M: f64 = 0.2;
+
+/// A row (SPEC §3's input) whose tip is within [`AXIS_C_RHO_M`] of the yaw axis: the tip's
+/// horizontal distance from it depends on the pitch joints only.
+pub fn near_axis(x: &[f64]) -> bool {
+    let r = reach_shared::arm::forward_kinematics(&[0.0, x[1], x[2]]);
+    r.x.hypot(r.y) < AXIS_C_RHO_M
+}
+
 impl Default for FitConfig {
     fn default() -> Self {
         FitConfig {
@@ -79,6 +96,7 @@ impl Default for FitConfig {
             epsilon_nm: None,
             end_tube: None,
             end_c: None,
+            axis_c: None,
             input_weights: None,
             input_frame: InputFrame::World,
         }
@@ -258,16 +276,20 @@ pub fn fit(train: &Dataset, cfg: &FitConfig, meta: HashMap<String, String>) -> F
     let eps_out: Option<[f64; OUT]> = cfg
         .epsilon_nm
         .map(|e| core::array::from_fn(|o| e[o] / os[o]));
-    let f = if let Some(c_end) = cfg.end_c {
+    let f = if cfg.end_c.is_some() || cfg.axis_c.is_some() {
         assert!(
             cfg.epsilon_end.is_none() && cfg.end_tube.is_none(),
-            "end_c cannot be combined with epsilon_end or end_tube"
+            "end_c and axis_c cannot be combined with epsilon_end or end_tube"
         );
         let tube = eps_out.unwrap_or([cfg.epsilon; OUT]);
         let c_rows: Vec<f64> = train
             .x
             .chunks_exact(DIM)
-            .map(|r| if near_end(r) { c_end } else { cfg.c })
+            .map(|r| match (cfg.axis_c, cfg.end_c) {
+                (Some(c), _) if near_axis(r) => c,
+                (_, Some(c)) if near_end(r) => c,
+                _ => cfg.c,
+            })
             .collect();
         reach_svr::fit_three_with_row_c(&xn, DIM, ys, &p, tube, &c_rows)
     } else if let Some(k) = cfg.end_tube {
@@ -329,6 +351,10 @@ pub fn fit(train: &Dataset, cfg: &FitConfig, meta: HashMap<String, String>) -> F
     if let Some(c) = cfg.end_c {
         metadata.insert("end_c".into(), c.to_string());
         metadata.insert("epsilon_end_radius_m".into(), END_RADIUS_M.to_string());
+    }
+    if let Some(c) = cfg.axis_c {
+        metadata.insert("axis_c".into(), c.to_string());
+        metadata.insert("axis_c_rho_m".into(), AXIS_C_RHO_M.to_string());
     }
     if let Some(k) = cfg.end_tube {
         metadata.insert("end_tube".into(), k.to_string());

@@ -68,6 +68,10 @@ pub struct FitArgs {
     /// instead of --c.
     #[arg(long)]
     pub end_c: Option<f64>,
+    /// The box constraint C (> 0) of the rows whose tip is within 0.2 m of the yaw axis
+    /// instead of --c (and of --end-c, where a row is near both).
+    #[arg(long)]
+    pub axis_c: Option<f64>,
     /// A weight (> 0) per input column on the z-scored inputs, ten values in the order
     /// q1,q2,q3,qd1,qd2,qd3,e1,e2,e3,damping: the kernel's inverse length scale per input
     /// (1 = plain z-scores).
@@ -167,6 +171,10 @@ pub struct Overrides {
     /// 1 cm) instead of --c.
     #[arg(long)]
     pub end_c: Option<f64>,
+    /// The box constraint C (> 0) of every fit's rows whose tip is within 0.2 m of the yaw
+    /// axis instead of --c (and of --end-c, where a row is near both).
+    #[arg(long)]
+    pub axis_c: Option<f64>,
     /// A weight (> 0) per input column on every fit's z-scored inputs, ten values in the order
     /// q1,q2,q3,qd1,qd2,qd3,e1,e2,e3,damping (1 = plain z-scores).
     #[arg(long, value_delimiter = ',')]
@@ -249,6 +257,7 @@ impl Overrides {
         f.epsilon_end = self.epsilon_end.or(f.epsilon_end);
         f.end_tube = self.end_tube.or(f.end_tube);
         f.end_c = self.end_c.or(f.end_c);
+        f.axis_c = self.axis_c.or(f.axis_c);
         f.cache_mb = self.cache_mb.unwrap_or(f.cache_mb);
         // A relative ε given on the command line replaces the recipe's tubes in Nm (the two
         // cannot be combined); an explicit --epsilon-nm is set by train_main from
@@ -486,16 +495,27 @@ fn check_end_tube(k: Option<f64>, end: Option<f64>) -> Result<(), ExitCode> {
     }
 }
 
-/// `--end-c` of `fit` and `train`: absent, or a finite C > 0, and not with `--epsilon-end` or
-/// `--end-tube` (one change to the rows near the end at a time).
-fn check_end_c(c: Option<f64>, end: Option<f64>, tube: Option<f64>) -> Result<(), ExitCode> {
+/// `--end-c` (or, named so, `--axis-c`) of `fit` and `train`: absent, or a finite C > 0, and
+/// not with `--epsilon-end` or `--end-tube` (a per-row box or a per-row tube, not both).
+fn check_row_c(
+    name: &str,
+    c: Option<f64>,
+    end: Option<f64>,
+    tube: Option<f64>,
+) -> Result<(), ExitCode> {
     match c {
-        Some(c) if !(c > 0.0 && c.is_finite()) => Err(fail("--end-c must be a finite C > 0")),
-        Some(_) if end.is_some() || tube.is_some() => Err(fail(
-            "--end-c cannot be combined with --epsilon-end or --end-tube",
-        )),
+        Some(c) if !(c > 0.0 && c.is_finite()) => {
+            Err(fail(format!("{name} must be a finite C > 0")))
+        }
+        Some(_) if end.is_some() || tube.is_some() => Err(fail(format!(
+            "{name} cannot be combined with --epsilon-end or --end-tube"
+        ))),
         _ => Ok(()),
     }
+}
+
+fn check_end_c(c: Option<f64>, end: Option<f64>, tube: Option<f64>) -> Result<(), ExitCode> {
+    check_row_c("--end-c", c, end, tube)
 }
 
 /// `--dagger-eta` (a finite rate >= 0; 0 freezes the loaded DAgger moves) and
@@ -647,6 +667,9 @@ pub fn fit_main(a: FitArgs) -> ExitCode {
     if let Err(e) = check_end_c(a.end_c, a.epsilon_end, a.end_tube) {
         return e;
     }
+    if let Err(e) = check_row_c("--axis-c", a.axis_c, a.epsilon_end, a.end_tube) {
+        return e;
+    }
     let epsilon_nm = match check_epsilon_nm(a.epsilon_nm.as_deref(), a.epsilon_end) {
         Ok(t) => t,
         Err(e) => return e,
@@ -665,6 +688,7 @@ pub fn fit_main(a: FitArgs) -> ExitCode {
         epsilon_nm,
         end_tube: a.end_tube,
         end_c: a.end_c,
+        axis_c: a.axis_c,
         input_weights,
         input_frame: a.input_frame,
         ..FitConfig::default()
@@ -881,6 +905,14 @@ pub fn train_main(a: TrainArgs) -> ExitCode {
         return e;
     }
     if let Err(e) = check_end_c(rc.fit.end_c, rc.fit.epsilon_end, rc.fit.end_tube) {
+        return e;
+    }
+    if let Err(e) = check_row_c(
+        "--axis-c",
+        rc.fit.axis_c,
+        rc.fit.epsilon_end,
+        rc.fit.end_tube,
+    ) {
         return e;
     }
     match check_epsilon_nm(a.over.epsilon_nm.as_deref(), rc.fit.epsilon_end) {
@@ -1169,6 +1201,64 @@ mod tests {
         assert!(fail(0.0, None, None) && fail(f64::INFINITY, None, None));
         assert!(fail(300.0, Some(0.002), None) && fail(300.0, None, Some(0.5)));
         assert!(!fail(300.0, None, None) && check_end_c(None, None, Some(0.5)).is_ok());
+    }
+
+    /// `--axis-c C` raises the box of the rows whose tip is near the yaw axis only: C = the
+    /// fit's C is the plain fit's network (the metadata apart), a larger C fits those rows more
+    /// tightly where the box bound them; and the option is checked under its own name.
+    #[test]
+    fn the_axis_c_loosens_the_box_near_the_yaw_axis_only() {
+        let all = data::generate(&GenConfig {
+            samples: 40_000,
+            seed: 7,
+            stride: 10,
+            ..GenConfig::default()
+        });
+        let (near, far): (Vec<usize>, Vec<usize>) =
+            (0..all.len()).partition(|&i| fit::near_axis(&all.row(i).0));
+        assert!(near.len() > 50, "{} rows near the axis", near.len());
+        let mut pick: Vec<usize> = far.iter().copied().step_by(far.len() / 2000).collect();
+        pick.extend(&near);
+        pick.sort_unstable();
+        let d = all.select(&pick);
+        let near_rows: Vec<usize> = (0..d.len())
+            .filter(|&i| fit::near_axis(&d.row(i).0))
+            .collect();
+        let cfg = FitConfig {
+            train_size: d.len(),
+            gamma: 0.05,
+            c: 1.0,
+            epsilon_nm: Some([0.01, 0.01, 0.005]),
+            ..FitConfig::default()
+        };
+        let with = |c: Option<f64>| {
+            let f = FitConfig {
+                axis_c: c,
+                ..cfg.clone()
+            };
+            fit_and_end_rmse(&d, f, &near_rows)
+        };
+        let ((plain, a), (same, _), (raised, b)) = (with(None), with(Some(1.0)), with(Some(100.0)));
+        assert_eq!(plain.params, same.params);
+        assert_eq!(
+            raised.metadata.get("axis_c").map(String::as_str),
+            Some("100")
+        );
+        assert!(!plain.metadata.contains_key("axis_c"));
+        for o in 0..3 {
+            assert!(
+                b[o] < a[o],
+                "joint {o} near the axis: RMSE {} vs {} Nm",
+                b[o],
+                a[o]
+            );
+        }
+        let check = |c: f64, e: Option<f64>, t: Option<f64>| {
+            check_row_c("--axis-c", Some(c), e, t).is_err()
+        };
+        assert!(check(0.0, None, None) && check(f64::NAN, None, None));
+        assert!(check(300.0, Some(0.002), None) && check(300.0, None, Some(0.5)));
+        assert!(!check(300.0, None, None));
     }
 
     /// `--input-weights W` scales the z-scored inputs: weights of 1 are the plain fit's network
