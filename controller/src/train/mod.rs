@@ -1126,14 +1126,44 @@ mod tests {
 
     /// Every joint's RMSE near the end is lower with the option (`b`) than without (`a`).
     fn assert_tighter_near_the_end(a: [f64; 3], b: [f64; 3]) {
+        assert_tighter("near the end", a, b);
+    }
+
+    /// Every joint's RMSE on the rows `what` is lower with the option (`b`) than without (`a`).
+    fn assert_tighter(what: &str, a: [f64; 3], b: [f64; 3]) {
         for o in 0..3 {
             assert!(
                 b[o] < a[o],
-                "joint {o} near the end: RMSE {} vs {} Nm",
+                "joint {o} {what}: RMSE {} vs {} Nm",
                 b[o],
                 a[o]
             );
         }
+    }
+
+    /// A per-row box (`key`, set by `with_c`) on `d` at C = 1: absent and equal to C it is
+    /// one network (the metadata apart), at 100 the metadata says so; returns the RMSE per
+    /// joint on `rows` without and with the raised box.
+    fn row_c_fits(
+        d: &Dataset,
+        rows: &[usize],
+        key: &str,
+        with_c: fn(FitConfig, Option<f64>) -> FitConfig,
+    ) -> ([f64; 3], [f64; 3]) {
+        // A small C, so that the box binds.
+        let cfg = FitConfig {
+            train_size: d.len(),
+            gamma: 0.05,
+            c: 1.0,
+            epsilon_nm: Some([0.01, 0.01, 0.005]),
+            ..FitConfig::default()
+        };
+        let with = |c: Option<f64>| fit_and_end_rmse(d, with_c(cfg.clone(), c), rows);
+        let ((plain, a), (same, _), (raised, b)) = (with(None), with(Some(1.0)), with(Some(100.0)));
+        assert_eq!(plain.params, same.params);
+        assert_eq!(raised.metadata.get(key).map(String::as_str), Some("100"));
+        assert!(!plain.metadata.contains_key(key));
+        (a, b)
     }
 
     /// `--end-tube K` narrows the tube of the rows near the end of a move only: K = 1 is the
@@ -1174,28 +1204,7 @@ mod tests {
     #[test]
     fn the_end_c_loosens_the_box_near_the_end_only() {
         let (d, end) = rows_and_end_rows(6);
-        // A small C, so that the box binds the rows near the end.
-        let cfg = FitConfig {
-            train_size: d.len(),
-            gamma: 0.05,
-            c: 1.0,
-            epsilon_nm: Some([0.01, 0.01, 0.005]),
-            ..FitConfig::default()
-        };
-        let with = |c: Option<f64>| {
-            let f = FitConfig {
-                end_c: c,
-                ..cfg.clone()
-            };
-            fit_and_end_rmse(&d, f, &end)
-        };
-        let ((plain, a), (same, _), (raised, b)) = (with(None), with(Some(1.0)), with(Some(100.0)));
-        assert_eq!(plain.params, same.params);
-        assert_eq!(
-            raised.metadata.get("end_c").map(String::as_str),
-            Some("100")
-        );
-        assert!(!plain.metadata.contains_key("end_c"));
+        let (a, b) = row_c_fits(&d, &end, "end_c", |f, c| FitConfig { end_c: c, ..f });
         assert_tighter_near_the_end(a, b);
         let fail = |c: f64, e: Option<f64>, t: Option<f64>| check_end_c(Some(c), e, t).is_err();
         assert!(fail(0.0, None, None) && fail(f64::INFINITY, None, None));
@@ -1224,35 +1233,11 @@ mod tests {
         let near_rows: Vec<usize> = (0..d.len())
             .filter(|&i| fit::near_axis(&d.row(i).0))
             .collect();
-        let cfg = FitConfig {
-            train_size: d.len(),
-            gamma: 0.05,
-            c: 1.0,
-            epsilon_nm: Some([0.01, 0.01, 0.005]),
-            ..FitConfig::default()
-        };
-        let with = |c: Option<f64>| {
-            let f = FitConfig {
-                axis_c: c,
-                ..cfg.clone()
-            };
-            fit_and_end_rmse(&d, f, &near_rows)
-        };
-        let ((plain, a), (same, _), (raised, b)) = (with(None), with(Some(1.0)), with(Some(100.0)));
-        assert_eq!(plain.params, same.params);
-        assert_eq!(
-            raised.metadata.get("axis_c").map(String::as_str),
-            Some("100")
-        );
-        assert!(!plain.metadata.contains_key("axis_c"));
-        for o in 0..3 {
-            assert!(
-                b[o] < a[o],
-                "joint {o} near the axis: RMSE {} vs {} Nm",
-                b[o],
-                a[o]
-            );
-        }
+        let (a, b) = row_c_fits(&d, &near_rows, "axis_c", |f, c| FitConfig {
+            axis_c: c,
+            ..f
+        });
+        assert_tighter("near the axis", a, b);
         let check = |c: f64, e: Option<f64>, t: Option<f64>| {
             check_row_c("--axis-c", Some(c), e, t).is_err()
         };
