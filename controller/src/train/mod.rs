@@ -514,8 +514,15 @@ fn check_row_c(
     }
 }
 
-fn check_end_c(c: Option<f64>, end: Option<f64>, tube: Option<f64>) -> Result<(), ExitCode> {
-    check_row_c("--end-c", c, end, tube)
+/// `--end-c` and `--axis-c` of `fit` and `train` ([`check_row_c`] each, under its own name).
+fn check_row_boxes(
+    end_c: Option<f64>,
+    axis_c: Option<f64>,
+    end: Option<f64>,
+    tube: Option<f64>,
+) -> Result<(), ExitCode> {
+    check_row_c("--end-c", end_c, end, tube)?;
+    check_row_c("--axis-c", axis_c, end, tube)
 }
 
 /// `--dagger-eta` (a finite rate >= 0; 0 freezes the loaded DAgger moves) and
@@ -664,10 +671,7 @@ pub fn fit_main(a: FitArgs) -> ExitCode {
     if let Err(e) = check_end_tube(a.end_tube, a.epsilon_end) {
         return e;
     }
-    if let Err(e) = check_end_c(a.end_c, a.epsilon_end, a.end_tube) {
-        return e;
-    }
-    if let Err(e) = check_row_c("--axis-c", a.axis_c, a.epsilon_end, a.end_tube) {
+    if let Err(e) = check_row_boxes(a.end_c, a.axis_c, a.epsilon_end, a.end_tube) {
         return e;
     }
     let epsilon_nm = match check_epsilon_nm(a.epsilon_nm.as_deref(), a.epsilon_end) {
@@ -904,15 +908,8 @@ pub fn train_main(a: TrainArgs) -> ExitCode {
     if let Err(e) = check_end_tube(rc.fit.end_tube, rc.fit.epsilon_end) {
         return e;
     }
-    if let Err(e) = check_end_c(rc.fit.end_c, rc.fit.epsilon_end, rc.fit.end_tube) {
-        return e;
-    }
-    if let Err(e) = check_row_c(
-        "--axis-c",
-        rc.fit.axis_c,
-        rc.fit.epsilon_end,
-        rc.fit.end_tube,
-    ) {
+    let f = &rc.fit;
+    if let Err(e) = check_row_boxes(f.end_c, f.axis_c, f.epsilon_end, f.end_tube) {
         return e;
     }
     match check_epsilon_nm(a.over.epsilon_nm.as_deref(), rc.fit.epsilon_end) {
@@ -1206,10 +1203,11 @@ mod tests {
         let (d, end) = rows_and_end_rows(6);
         let (a, b) = row_c_fits(&d, &end, "end_c", |f, c| FitConfig { end_c: c, ..f });
         assert_tighter_near_the_end(a, b);
-        let fail = |c: f64, e: Option<f64>, t: Option<f64>| check_end_c(Some(c), e, t).is_err();
+        let fail =
+            |c: f64, e: Option<f64>, t: Option<f64>| check_row_c("--end-c", Some(c), e, t).is_err();
         assert!(fail(0.0, None, None) && fail(f64::INFINITY, None, None));
         assert!(fail(300.0, Some(0.002), None) && fail(300.0, None, Some(0.5)));
-        assert!(!fail(300.0, None, None) && check_end_c(None, None, Some(0.5)).is_ok());
+        assert!(!fail(300.0, None, None) && check_row_c("--end-c", None, None, Some(0.5)).is_ok());
     }
 
     /// `--axis-c C` raises the box of the rows whose tip is near the yaw axis only: C = the
