@@ -153,7 +153,9 @@ pub const SPREAD_CELL_SD: f64 = 2.0;
 /// with a weight that falls with how crowded a row's neighbourhood is: `count^(−alpha)`, where
 /// `count` is the number of those rows in its cell of a grid over their z-scored inputs
 /// ([`SPREAD_CELL_SD`] wide in every column). `alpha = 0` is a uniform draw of all rows;
-/// `alpha = 1` draws every occupied cell about equally.
+/// `alpha = 1` draws every occupied cell about equally. `end_share`, where given, is the share
+/// of the `k` drawn from the rows near the end instead of their share of `d` (a study option,
+/// `train --dagger-end-share`).
 ///
 /// Why: a uniform pick mirrors the density of the states visited, so a region the network
 /// visits rarely (the move starts near the yaw axis where R8e loses arms, docs/learning.md)
@@ -163,16 +165,30 @@ pub const SPREAD_CELL_SD: f64 = 2.0;
 /// (session 20) fitted 19k centers of 20k rows and ended the moves 3× farther off. The draw
 /// is weighted sampling without replacement by Efraimidis–Spirakis keys (`ln u / w`, the k
 /// largest), one pass over the rows and no crate for it.
-pub fn pick_spread(d: &Dataset, k: usize, seed: u64, alpha: f64) -> Vec<usize> {
+pub fn pick_spread(
+    d: &Dataset,
+    k: usize,
+    seed: u64,
+    alpha: f64,
+    end_share: Option<f64>,
+) -> Vec<usize> {
     let n = d.len();
     let k = k.min(n);
-    if alpha == 0.0 || k == n {
+    if (alpha == 0.0 && end_share.is_none()) || k == n {
         return pick(n, k, seed);
     }
     let (end, moving): (Vec<usize>, Vec<usize>) =
         (0..n).partition(|&i| near_end(&d.x[i * DIM..(i + 1) * DIM]));
-    let k_end = ((k as f64 * end.len() as f64 / n as f64).round() as usize).min(end.len());
-    let k_moving = (k - k_end).min(moving.len());
+    let k_end = match end_share {
+        None => k as f64 * end.len() as f64 / n as f64,
+        Some(f) => k as f64 * f,
+    };
+    // With a share that asks for more rows of one kind than there are, the other kind fills
+    // the rest, so the draw still has k rows (their own share never does).
+    let k_end = (k_end.round() as usize)
+        .min(end.len())
+        .max(k.saturating_sub(moving.len()));
+    let k_moving = k - k_end;
     let mut v: Vec<usize> = pick(end.len(), k_end, seed)
         .into_iter()
         .map(|j| end[j])

@@ -219,6 +219,10 @@ pub struct Overrides {
     /// 0.25).
     #[arg(long)]
     pub dagger_spread: Option<f64>,
+    /// The share (0–1) of each refit's visited states drawn from those near the end of a move
+    /// (tip error below 1 cm), instead of their share of the visited states.
+    #[arg(long)]
+    pub dagger_end_share: Option<f64>,
     /// Train rows per fit drawn from the first 0.2 s of moves from rest (0 = none).
     #[arg(long)]
     pub starts: Option<usize>,
@@ -276,6 +280,7 @@ impl Overrides {
         rc.dagger_eta = self.dagger_eta.unwrap_or(rc.dagger_eta);
         rc.dagger_release |= self.dagger_release;
         rc.dagger_spread = self.dagger_spread.unwrap_or(rc.dagger_spread);
+        rc.dagger_end_share = self.dagger_end_share.or(rc.dagger_end_share);
         rc.starts = self.starts.unwrap_or(rc.starts);
         rc.output_scale = self.output_scale.unwrap_or(rc.output_scale);
     }
@@ -331,6 +336,9 @@ pub struct RecipeConfig {
     /// The weight exponent of the refits' draw of visited states ([`fit::pick_spread`]; 0 =
     /// uniform).
     pub dagger_spread: f64,
+    /// The share of the refits' visited draw taken from the rows near the end
+    /// ([`fit::pick_spread`]; `None`: their share of the visited states).
+    pub dagger_end_share: Option<f64>,
     /// Train rows per fit drawn from the first [`START_WINDOW_S`] of moves from rest (see
     /// [`start_pool_config`]); 0 = none.
     pub starts: usize,
@@ -400,6 +408,7 @@ pub fn recipe(r: Recipe, seed: u64) -> RecipeConfig {
             dagger_eta: validate::DAGGER_ETA,
             dagger_release: false,
             dagger_spread: 0.0,
+            dagger_end_share: None,
             starts: 0,
             output_scale: OutputScale::Train,
         },
@@ -460,6 +469,7 @@ pub fn recipe(r: Recipe, seed: u64) -> RecipeConfig {
             dagger_eta: validate::DAGGER_ETA,
             dagger_release: false,
             dagger_spread: 0.25,
+            dagger_end_share: None,
             // `--starts 2000` (variant K) fits the first 0.2 s of moves better but lost more
             // arms frozen on fresh seeded moves (docs/learning.md), so it stays off.
             starts: 0,
@@ -525,8 +535,9 @@ fn check_row_boxes(
     check_row_c("--axis-c", axis_c, end, tube)
 }
 
-/// `--dagger-eta` (a finite rate >= 0; 0 freezes the loaded DAgger moves) and
-/// `--dagger-max-speed` (a finite speed > 0) of `train`.
+/// `--dagger-eta` (a finite rate >= 0; 0 freezes the loaded DAgger moves),
+/// `--dagger-max-speed` (a finite speed > 0), `--dagger-spread` and `--dagger-end-share` (each
+/// from 0 to 1) of `train`.
 fn check_dagger(o: &Overrides) -> Result<(), ExitCode> {
     if o.dagger_eta.is_some_and(|e| !(e >= 0.0 && e.is_finite())) {
         return Err(fail("--dagger-eta must be a finite number >= 0"));
@@ -540,6 +551,11 @@ fn check_dagger(o: &Overrides) -> Result<(), ExitCode> {
     }
     if o.dagger_spread.is_some_and(|a| !(0.0..=1.0).contains(&a)) {
         return Err(fail("--dagger-spread must be a number from 0 to 1"));
+    }
+    if o.dagger_end_share
+        .is_some_and(|f| !(0.0..=1.0).contains(&f))
+    {
+        return Err(fail("--dagger-end-share must be a number from 0 to 1"));
     }
     Ok(())
 }
@@ -775,6 +791,9 @@ pub fn run_recipe(
     if rc.dagger_spread != 0.0 {
         meta.insert("dagger_spread".into(), rc.dagger_spread.to_string());
     }
+    if let Some(f) = rc.dagger_end_share {
+        meta.insert("dagger_end_share".into(), f.to_string());
+    }
     if starts > 0 {
         meta.insert("recipe_starts".into(), starts.to_string());
         meta.insert("recipe_start_window_s".into(), START_WINDOW_S.to_string());
@@ -833,6 +852,7 @@ pub fn run_recipe(
             rc.fit.train_size - keep,
             rc.fit.seed + 77 + round as u64,
             rc.dagger_spread,
+            rc.dagger_end_share,
         ));
         eprintln!(
             "dagger round {}: {} visited states labelled ({} aggregated), training on {} base ({} start rows) + {} visited",
@@ -1023,6 +1043,17 @@ mod tests {
         for bad in [-0.1, 1.5, f64::NAN, f64::INFINITY] {
             assert!(!spread(bad), "--dagger-spread {bad}");
         }
+        let end_share = |f: f64| {
+            check_dagger(&Overrides {
+                dagger_end_share: Some(f),
+                ..Overrides::default()
+            })
+            .is_ok()
+        };
+        assert!(end_share(0.0) && end_share(0.7) && end_share(1.0));
+        for bad in [-0.1, 1.5, f64::NAN, f64::INFINITY] {
+            assert!(!end_share(bad), "--dagger-end-share {bad}");
+        }
     }
 
     /// The spread pick: distinct sorted rows, the same for a seed, a uniform pick at alpha 0,
@@ -1049,12 +1080,12 @@ mod tests {
         }
         let sparse = |v: &[usize]| v.iter().filter(|&&i| i % 10 == 0).count();
         let at_end = |v: &[usize]| v.iter().filter(|&&i| i % 5 == 1).count();
-        let a = fit::pick_spread(&d, 500, 7, 1.0);
-        assert_eq!(a, fit::pick_spread(&d, 500, 7, 1.0));
+        let a = fit::pick_spread(&d, 500, 7, 1.0, None);
+        assert_eq!(a, fit::pick_spread(&d, 500, 7, 1.0, None));
         assert_eq!(a.len(), 500);
         assert!(a.windows(2).all(|w| w[0] < w[1]), "distinct and sorted");
         assert_eq!(
-            fit::pick_spread(&d, 500, 7, 0.0),
+            fit::pick_spread(&d, 500, 7, 0.0, None),
             fit::pick(d.len(), 500, 7)
         );
         assert_eq!(at_end(&a), 100, "the rows at rest keep their share");
@@ -1065,7 +1096,18 @@ mod tests {
         );
         // At alpha 1 the crowded cell weighs as one row against the lattice's 999 cells.
         assert!(sparse(&a) > 350, "spread: {} of 400 sparse", sparse(&a));
-        assert_eq!(fit::pick_spread(&d, 20_000, 7, 0.5).len(), d.len());
+        assert_eq!(fit::pick_spread(&d, 20_000, 7, 0.5, None).len(), d.len());
+        // --dagger-end-share sets the rows at rest's share instead, at any alpha; a share
+        // larger than the rows at rest can fill is made up from the others.
+        for alpha in [0.0, 1.0] {
+            let b = fit::pick_spread(&d, 500, 7, alpha, Some(0.6));
+            assert_eq!((b.len(), at_end(&b)), (500, 300), "alpha {alpha}");
+            assert!(b.windows(2).all(|w| w[0] < w[1]), "distinct and sorted");
+        }
+        let b = fit::pick_spread(&d, 9000, 7, 0.25, Some(0.0));
+        assert_eq!((b.len(), at_end(&b)), (9000, 1000));
+        let b = fit::pick_spread(&d, 3000, 7, 0.25, Some(1.0));
+        assert_eq!((b.len(), at_end(&b)), (3000, 2000));
     }
 
     /// The shipped recipe fits tubes in Nm; a relative --epsilon or --epsilon-end replaces
