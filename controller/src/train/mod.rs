@@ -549,13 +549,13 @@ fn check_dagger(o: &Overrides) -> Result<(), ExitCode> {
             "--dagger-max-speed must be a finite speed > 0 (rad/s)",
         ));
     }
-    if o.dagger_spread.is_some_and(|a| !(0.0..=1.0).contains(&a)) {
-        return Err(fail("--dagger-spread must be a number from 0 to 1"));
-    }
-    if o.dagger_end_share
-        .is_some_and(|f| !(0.0..=1.0).contains(&f))
-    {
-        return Err(fail("--dagger-end-share must be a number from 0 to 1"));
+    for (name, v) in [
+        ("--dagger-spread", o.dagger_spread),
+        ("--dagger-end-share", o.dagger_end_share),
+    ] {
+        if v.is_some_and(|a| !(0.0..=1.0).contains(&a)) {
+            return Err(fail(format!("{name} must be a number from 0 to 1")));
+        }
     }
     Ok(())
 }
@@ -1032,27 +1032,24 @@ mod tests {
         for bad in [0.0, -3.0, f64::NAN, f64::INFINITY] {
             assert!(!with(None, Some(bad)), "--dagger-max-speed {bad}");
         }
-        let spread = |a: f64| {
-            check_dagger(&Overrides {
-                dagger_spread: Some(a),
-                ..Overrides::default()
-            })
-            .is_ok()
+        // The two options from 0 to 1, each with a value inside the range.
+        let spread = |a| Overrides {
+            dagger_spread: Some(a),
+            ..Overrides::default()
         };
-        assert!(spread(0.0) && spread(0.5) && spread(1.0));
-        for bad in [-0.1, 1.5, f64::NAN, f64::INFINITY] {
-            assert!(!spread(bad), "--dagger-spread {bad}");
-        }
-        let end_share = |f: f64| {
-            check_dagger(&Overrides {
-                dagger_end_share: Some(f),
-                ..Overrides::default()
-            })
-            .is_ok()
+        let end_share = |f| Overrides {
+            dagger_end_share: Some(f),
+            ..Overrides::default()
         };
-        assert!(end_share(0.0) && end_share(0.7) && end_share(1.0));
-        for bad in [-0.1, 1.5, f64::NAN, f64::INFINITY] {
-            assert!(!end_share(bad), "--dagger-end-share {bad}");
+        for (name, set, inside) in [
+            ("--dagger-spread", spread as fn(f64) -> Overrides, 0.5),
+            ("--dagger-end-share", end_share, 0.7),
+        ] {
+            let ok = |v: f64| check_dagger(&set(v)).is_ok();
+            assert!(ok(0.0) && ok(inside) && ok(1.0), "{name}");
+            for bad in [-0.1, 1.5, f64::NAN, f64::INFINITY] {
+                assert!(!ok(bad), "{name} {bad}");
+            }
         }
     }
 
