@@ -2,8 +2,8 @@
 //! thread count (a small recipe; the shipped model is rebuilt by the same code path), also with
 //! the start pool of `--starts`, the per-row tubes of `--epsilon-end` and the fixed output
 //! normalisation of `--output-scale base`, the per-joint tubes of `--epsilon-nm`, the DAgger
-//! moves' EBP rate of `--dagger-eta`, the axis moves of `--dagger-axis` and the release moves of
-//! `--dagger-release`.
+//! moves' EBP rate of `--dagger-eta`, the axis moves of `--dagger-axis`, the release moves of
+//! `--dagger-release` and the teacher's cross rows of `--base-cross`.
 
 #[path = "faults_common.rs"]
 mod common;
@@ -93,6 +93,8 @@ fn train_is_bit_for_bit_repeatable_across_thread_counts() {
         ("--dagger-axis", "2"),
         // The uniform draw of visited states instead of the recipe's spread draw.
         ("--dagger-spread", "0"),
+        // Rows from the teacher's own moves across the yaw axis in every fit's base part.
+        ("--base-cross", "50"),
     ] {
         let one = run("1", "one.safetensors", &[flag, value]);
         let two = run("2", "two.safetensors", &[flag, value]);

@@ -226,6 +226,10 @@ pub struct Overrides {
     /// Train rows per fit drawn from the first 0.2 s of moves from rest (0 = none).
     #[arg(long)]
     pub starts: Option<usize>,
+    /// Train rows per fit drawn from the teacher's own moves across the yaw axis (their line
+    /// within 0.15 m of it), in place of as many base rows (0 = none).
+    #[arg(long)]
+    pub base_cross: Option<usize>,
     /// Where every fit's output normalisation (and so its ε-tube in Nm) comes from.
     #[arg(long, value_enum)]
     pub output_scale: Option<OutputScale>,
@@ -282,6 +286,7 @@ impl Overrides {
         rc.dagger_spread = self.dagger_spread.unwrap_or(rc.dagger_spread);
         rc.dagger_end_share = self.dagger_end_share.or(rc.dagger_end_share);
         rc.starts = self.starts.unwrap_or(rc.starts);
+        rc.base_cross = self.base_cross.unwrap_or(rc.base_cross);
         rc.output_scale = self.output_scale.unwrap_or(rc.output_scale);
     }
 }
@@ -342,6 +347,9 @@ pub struct RecipeConfig {
     /// Train rows per fit drawn from the first [`START_WINDOW_S`] of moves from rest (see
     /// [`start_pool_config`]); 0 = none.
     pub starts: usize,
+    /// Train rows per fit drawn from the teacher's moves across the yaw axis (see
+    /// [`cross_pool_moves`]), in the base part; 0 = none.
+    pub base_cross: usize,
     /// Where the fits' output normalisation comes from.
     pub output_scale: OutputScale,
 }
@@ -365,6 +373,33 @@ pub fn start_pool_config(starts: usize, seed: u64) -> GenConfig {
         max_move_s: START_WINDOW_S,
         ..GenConfig::default()
     }
+}
+
+/// Moves of the cross pool that `k` base-cross rows per fit are drawn from: the teacher's
+/// moves across the yaw axis ([`validate::teacher_cross`], every [`CROSS_POOL_STRIDE`]th state),
+/// one move for every ten rows a fit draws (at k = 2000 the pool holds 26 moving rows for each
+/// row drawn, so the fits draw different rows).
+pub fn cross_pool_moves(k: usize) -> usize {
+    k.div_ceil(10)
+}
+
+/// Recording stride of the cross pool.
+pub const CROSS_POOL_STRIDE: usize = 10;
+
+/// The cross pool of `k` base-cross rows per fit (`--base-cross`): the moving rows (tip error
+/// at least [`fit::END_RADIUS_M`]) of the teacher's [`cross_pool_moves`] moves across the yaw
+/// axis, every [`CROSS_POOL_STRIDE`]th state. Measured at k = 2000: 200 moves, 51 876 of their
+/// 112 282 rows moving (the settle at the end is what the base data are full of already).
+pub fn cross_pool(k: usize, seed: u64) -> Dataset {
+    let all = validate::teacher_cross(
+        seed.wrapping_add(6000),
+        cross_pool_moves(k),
+        CROSS_POOL_STRIDE,
+    );
+    let moving: Vec<usize> = (0..all.len())
+        .filter(|&i| !fit::near_end(&all.row(i).0))
+        .collect();
+    all.select(&moving)
 }
 
 /// Train rows per fit of the default recipe (R13: 30k; docs/learning.md).
@@ -410,6 +445,7 @@ pub fn recipe(r: Recipe, seed: u64) -> RecipeConfig {
             dagger_spread: 0.0,
             dagger_end_share: None,
             starts: 0,
+            base_cross: 0,
             output_scale: OutputScale::Train,
         },
         // The shipped recipe (docs/learning.md, variant R13): samples spread over 25× more moves
@@ -473,6 +509,7 @@ pub fn recipe(r: Recipe, seed: u64) -> RecipeConfig {
             // `--starts 2000` (variant K) fits the first 0.2 s of moves better but lost more
             // arms frozen on fresh seeded moves (docs/learning.md), so it stays off.
             starts: 0,
+            base_cross: 0,
             output_scale: OutputScale::Train,
         },
     }
@@ -744,7 +781,9 @@ pub fn run_recipe(
         t.elapsed().as_secs_f64()
     );
     let starts = rc.starts.min(rc.fit.train_size / 3);
-    let idx = fit::pick(d.len(), rc.fit.train_size - starts, rc.fit.seed);
+    // Start and cross rows together take at most a third of a fit: a refit's base part.
+    let crossing = rc.base_cross.min(rc.fit.train_size / 3 - starts);
+    let idx = fit::pick(d.len(), rc.fit.train_size - starts - crossing, rc.fit.seed);
     let hold = d.select(&holdout_idx(d.len(), &idx, 20_000, rc.fit.seed));
     let start_pool = if starts > 0 {
         let p = data::generate(&start_pool_config(starts, rc.fit.seed));
@@ -759,6 +798,27 @@ pub fn run_recipe(
     };
     // `starts` rows of the start pool, drawn afresh for each fit (none when `starts` is 0).
     let start_rows = |k: u64| start_pool.select(&fit::pick(start_pool.len(), starts, k));
+    let cross_pool = if crossing > 0 {
+        let t = std::time::Instant::now();
+        let p = cross_pool(crossing, rc.fit.seed);
+        eprintln!(
+            "cross pool: {} moving rows from the teacher's {} moves across the yaw axis in {:.1} s",
+            p.len(),
+            cross_pool_moves(crossing),
+            t.elapsed().as_secs_f64()
+        );
+        p
+    } else {
+        Dataset::default()
+    };
+    // `crossing` rows of the cross pool, drawn afresh for each fit (none when it is 0).
+    let cross_rows = |k: u64| {
+        cross_pool.select(&fit::pick(
+            cross_pool.len(),
+            crossing.min(cross_pool.len()),
+            k,
+        ))
+    };
     let mut meta = HashMap::new();
     meta.insert("recipe_samples".into(), generation.samples.to_string());
     meta.insert("recipe_stride".into(), generation.stride.to_string());
@@ -794,6 +854,9 @@ pub fn run_recipe(
     if let Some(f) = rc.dagger_end_share {
         meta.insert("dagger_end_share".into(), f.to_string());
     }
+    if crossing > 0 {
+        meta.insert("recipe_base_cross".into(), crossing.to_string());
+    }
     if starts > 0 {
         meta.insert("recipe_starts".into(), starts.to_string());
         meta.insert("recipe_start_window_s".into(), START_WINDOW_S.to_string());
@@ -811,6 +874,7 @@ pub fn run_recipe(
     }
     let mut first = base.clone();
     first.extend(&start_rows(rc.fit.seed + 900));
+    first.extend(&cross_rows(rc.fit.seed + 910));
     let with_rounds = |k: usize| {
         let mut m = meta.clone();
         m.insert("dagger_rounds".into(), k.to_string());
@@ -843,10 +907,11 @@ pub fn run_recipe(
         let keep = rc.fit.train_size / 3;
         let mut train = base.select(&fit::pick(
             base.len(),
-            keep - starts,
+            keep - starts - crossing,
             rc.fit.seed + round as u64,
         ));
         train.extend(&start_rows(rc.fit.seed + 901 + round as u64));
+        train.extend(&cross_rows(rc.fit.seed + 911 + round as u64));
         let new = agg.select(&fit::pick_spread(
             &agg,
             rc.fit.train_size - keep,
@@ -855,12 +920,13 @@ pub fn run_recipe(
             rc.dagger_end_share,
         ));
         eprintln!(
-            "dagger round {}: {} visited states labelled ({} aggregated), training on {} base ({} start rows) + {} visited",
+            "dagger round {}: {} visited states labelled ({} aggregated), training on {} base ({} start rows, {} cross rows) + {} visited",
             round + 1,
             extra.len(),
             agg.len(),
             train.len(),
             starts,
+            crossing,
             new.len()
         );
         train.extend(&new);
@@ -1423,6 +1489,41 @@ mod tests {
         // Measured: 0.985 and 0.32.
         assert!(p > 0.9, "start pool: {p:.3} of rows farther than 0.1 m");
         assert!(w < 0.5, "whole moves: {w:.3} of rows farther than 0.1 m");
+    }
+
+    /// Share of rows whose tip is within `rho` m of the yaw axis.
+    fn axis_share(d: &Dataset, rho: f64) -> f64 {
+        let n = (0..d.len())
+            .filter(|&i| {
+                let x = d.row(i).0;
+                let r = reach_shared::arm::forward_kinematics(&[x[0], x[1], x[2]]);
+                r.x.hypot(r.y) < rho
+            })
+            .count();
+        n as f64 / d.len() as f64
+    }
+
+    /// The cross pool is the teacher's moving rows across the yaw axis: none near the end, many
+    /// more near the axis than in the paper's procedure, and the same rows for a seed.
+    #[test]
+    fn the_cross_pool_holds_moving_rows_near_the_yaw_axis() {
+        let pool = cross_pool(200, 3);
+        assert!(pool.len() > 2000, "{} rows from 20 moves", pool.len());
+        assert!((0..pool.len()).all(|i| !fit::near_end(&pool.row(i).0)));
+        let base = data::generate(&GenConfig {
+            samples: 200_000,
+            seed: 3,
+            stride: 25,
+            ..GenConfig::default()
+        });
+        let (p, b) = (axis_share(&pool, 0.15), axis_share(&base, 0.15));
+        // Measured: 0.247 and 0.020.
+        assert!(
+            p > 5.0 * b,
+            "within 0.15 m of the axis: pool {p:.3}, base {b:.3}"
+        );
+        assert_eq!(pool, cross_pool(200, 3));
+        assert_ne!(pool, cross_pool(200, 4));
     }
 
     /// A given output normalisation is the model's, verbatim, and sets the ε-tube in Nm: the

@@ -358,19 +358,34 @@ pub fn dagger_round(net: &RbfNetwork, seed: u64, r: &DaggerRound) -> Dataset {
         }
         scenarios.extend(loaded);
     }
-    let stride = r.stride;
+    label_visits(&scenarios, r.stride, r.max_speed, || {
+        // Frozen on the unloaded moves (their scenarios do not adapt), adapting on the rest.
+        Controller::rbf(net.clone(), dagger_adapt(r.eta))
+    })
+}
+
+/// Runs each scenario under a controller from `law` and labels every `stride`-th state it
+/// visits (phase: the scenario's place modulo `stride`) with the nominal teacher's torque; an
+/// episode ends early when a joint moves faster than `max_speed` rad/s or a state is invalid.
+/// The scenarios run in parallel and their rows are concatenated in order, so the rows for a set
+/// are the same whatever the thread count.
+fn label_visits(
+    scenarios: &[Scenario],
+    stride: usize,
+    max_speed: f64,
+    law: impl Fn() -> Controller + Sync,
+) -> Dataset {
     let parts: Vec<Dataset> = scenarios
         .par_iter()
         .enumerate()
         .map(|(i, sc)| {
             let mut d = Dataset::default();
             let mut runner = Runner::new(sc.clone(), PlantOptions::default());
-            // Frozen on the unloaded moves (their scenarios do not adapt), adapting on the rest.
-            let mut c = Controller::rbf(net.clone(), dagger_adapt(r.eta));
+            let mut c = law();
             let phase = i % stride;
             while let Some(s) = runner.observe() {
                 // A diverging network leaves the region worth learning: stop the episode there.
-                if s.qd.iter().any(|v| v.abs() > r.max_speed) || s.validate().is_err() {
+                if s.qd.iter().any(|v| v.abs() > max_speed) || s.validate().is_err() {
                     break;
                 }
                 let out = c.compute(&s);
@@ -395,6 +410,20 @@ pub fn dagger_round(net: &RbfNetwork, seed: u64, r: &DaggerRound) -> Dataset {
         out.extend(p);
     }
     out
+}
+
+/// The teacher's own moves across the yaw axis: `n` moves of the cross set ([`cross_moves`],
+/// seeded by `seed`) from rest, driven by the teacher on the nominal arm, every `stride`-th
+/// state labelled. The random moves of the paper's procedure seldom pass the axis (about 2 % of
+/// their rows have the tip within 0.15 m of it), so the fits see the teacher's path there from
+/// few rows.
+pub fn teacher_cross(seed: u64, n: usize, stride: usize) -> Dataset {
+    label_visits(
+        &cross_moves(seed, n, 0.0, 8.0),
+        stride,
+        f64::INFINITY,
+        Controller::teacher,
+    )
 }
 
 #[cfg(test)]
