@@ -469,10 +469,15 @@ pub fn recipe(r: Recipe, seed: u64) -> RecipeConfig {
         // −q1, q1 dropped), so that every yaw angle shares its centers, and stops at three
         // rounds: 24 % fewer misses of the per-move goals on the screens than R13, with 27 %
         // fewer centers, and its round 3 screened better than its round 4 (docs/learning.md).
-        // R15 (shipped) adds 200 moves across the yaw axis to every DAgger round
+        // R15 adds 200 moves across the yaw axis to every DAgger round
         // (`dagger_cross`; in the world frame they thinned the rest of the model, in the arm
         // frame they no longer do) and stops at four rounds: 119 misses of the per-move goals
         // on the screens against R14's 149, 20 moves above 1 mm against 44 (docs/learning.md).
+        // R16 (shipped) puts 2000 rows of the teacher's own moves across the axis in every
+        // fit's base part (`base_cross`, [`cross_pool`]) and stops at two rounds: no arm lost
+        // frozen in the 4300 moves of the screens and the two sets (R15: 12), 117 misses of
+        // the per-move goals on the screens (R15: 119); its rounds 3 and 4 met more goals
+        // (105, 112 misses) but lost 10 and 12 arms (docs/learning.md).
         Recipe::Default => RecipeConfig {
             generation: GenConfig {
                 samples: 1_000_000,
@@ -494,7 +499,7 @@ pub fn recipe(r: Recipe, seed: u64) -> RecipeConfig {
                 cache_mb: full_kernel_mib(DEFAULT_TRAIN_SIZE),
                 ..FitConfig::default()
             },
-            dagger_rounds: 4,
+            dagger_rounds: 2,
             dagger_moves: 600,
             dagger_stride: 20,
             dagger_long: 200,
@@ -509,7 +514,7 @@ pub fn recipe(r: Recipe, seed: u64) -> RecipeConfig {
             // `--starts 2000` (variant K) fits the first 0.2 s of moves better but lost more
             // arms frozen on fresh seeded moves (docs/learning.md), so it stays off.
             starts: 0,
-            base_cross: 0,
+            base_cross: 2000,
             output_scale: OutputScale::Train,
         },
     }
