@@ -74,11 +74,16 @@ pub fn near_end(x: &[f64]) -> bool {
 /// The rows that `FitConfig::axis_c` applies to: tip within this of the yaw axis, m.
 pub const AXIS_C_RHO_M: f64 = 0.2;
 
-/// A row (SPEC §3's input) whose tip is within [`AXIS_C_RHO_M`] of the yaw axis: the tip's
-/// horizontal distance from it depends on the pitch joints only.
-pub fn near_axis(x: &[f64]) -> bool {
+/// The tip's horizontal distance from the yaw axis (m) of a row (SPEC §3's input): it depends
+/// on the pitch joints only.
+pub fn axis_rho(x: &[f64]) -> f64 {
     let r = reach_shared::arm::forward_kinematics(&[0.0, x[1], x[2]]);
-    r.x.hypot(r.y) < AXIS_C_RHO_M
+    r.x.hypot(r.y)
+}
+
+/// A row whose tip is within [`AXIS_C_RHO_M`] of the yaw axis ([`axis_rho`]).
+pub fn near_axis(x: &[f64]) -> bool {
+    axis_rho(x) < AXIS_C_RHO_M
 }
 
 impl Default for FitConfig {

@@ -801,8 +801,11 @@ pub fn run_recipe(
     } else {
         Dataset::default()
     };
-    // `starts` rows of the start pool, drawn afresh for each fit (none when `starts` is 0).
-    let start_rows = |k: u64| start_pool.select(&fit::pick(start_pool.len(), starts, k));
+    // `k` rows of a pool, drawn afresh for each fit by `seed` (none when `k` is 0).
+    let draw = |pool: &Dataset, k: usize, seed: u64| {
+        pool.select(&fit::pick(pool.len(), k.min(pool.len()), seed))
+    };
+    let start_rows = |seed: u64| draw(&start_pool, starts, seed);
     let cross_pool = if crossing > 0 {
         let t = std::time::Instant::now();
         let p = cross_pool(crossing, rc.fit.seed);
@@ -816,14 +819,7 @@ pub fn run_recipe(
     } else {
         Dataset::default()
     };
-    // `crossing` rows of the cross pool, drawn afresh for each fit (none when it is 0).
-    let cross_rows = |k: u64| {
-        cross_pool.select(&fit::pick(
-            cross_pool.len(),
-            crossing.min(cross_pool.len()),
-            k,
-        ))
-    };
+    let cross_rows = |seed: u64| draw(&cross_pool, crossing, seed);
     let mut meta = HashMap::new();
     meta.insert("recipe_samples".into(), generation.samples.to_string());
     meta.insert("recipe_stride".into(), generation.stride.to_string());
@@ -1499,11 +1495,7 @@ mod tests {
     /// Share of rows whose tip is within `rho` m of the yaw axis.
     fn axis_share(d: &Dataset, rho: f64) -> f64 {
         let n = (0..d.len())
-            .filter(|&i| {
-                let x = d.row(i).0;
-                let r = reach_shared::arm::forward_kinematics(&[x[0], x[1], x[2]]);
-                r.x.hypot(r.y) < rho
-            })
+            .filter(|&i| fit::axis_rho(&d.row(i).0) < rho)
             .count();
         n as f64 / d.len() as f64
     }
