@@ -151,3 +151,54 @@ fn save_rounds_writes_what_fewer_rounds_would() {
     assert!(round(0) != round(1) && round(1) != two);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// `--keep-best K` screens every fit on K seeded moves of the recipe's own (seed + 7000) and
+/// writes the best of them byte for byte: fewest arms lost, then most moves that meet every
+/// per-move goal, then the earliest fit. Checked against `validate` on each saved round.
+#[test]
+fn keep_best_writes_the_best_screened_fit() {
+    let (_, controller, _) = common::bins();
+    let dir = std::env::temp_dir().join(format!("reach-train-best-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let saved = dir.join("rounds");
+    let kept = train_small(
+        &controller,
+        &dir.join("kept.safetensors"),
+        None,
+        "2",
+        &[
+            "--keep-best",
+            "12",
+            "--save-rounds",
+            saved.to_str().unwrap(),
+        ],
+    );
+    let round = |k: usize| saved.join(format!("round-{k}.safetensors"));
+    // The small recipe's seed is 3: the selection moves are `validate --seed 7003`.
+    let score = |k: usize| {
+        let out = Command::new(&controller)
+            .args([
+                "validate", "--moves", "12", "--seed", "7003", "--json", "--model",
+            ])
+            .arg(round(k))
+            .output()
+            .expect("running reach-controller validate");
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        let s = &v["summary"];
+        let n = |f: &str| s[f].as_u64().unwrap_or_else(|| panic!("summary.{f}"));
+        (n("lost"), n("moves") - n("every_goal_met"))
+    };
+    let scores: Vec<_> = (0..=2).map(score).collect();
+    // The first of the smallest (lost, missed): `min_by_key` keeps the first of equal keys.
+    let best = (0..=2).min_by_key(|&k| scores[k]).unwrap();
+    assert!(
+        kept == std::fs::read(round(best)).unwrap(),
+        "the model is not fit {best}, the best of {scores:?} (lost, missed)"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

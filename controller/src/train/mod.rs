@@ -230,6 +230,12 @@ pub struct Overrides {
     /// within 0.15 m of it), in place of as many base rows (0 = none).
     #[arg(long)]
     pub base_cross: Option<usize>,
+    /// Screen every fit (the base fit and each round's refit) on this many seeded moves from
+    /// rest of the recipe's own (seed + 7000, not a documented screen's) and keep the best: the
+    /// fewest arms lost, then the most moves that meet every per-move goal, then the earliest
+    /// fit (0 = keep the last fit).
+    #[arg(long)]
+    pub keep_best: Option<usize>,
     /// Where every fit's output normalisation (and so its ε-tube in Nm) comes from.
     #[arg(long, value_enum)]
     pub output_scale: Option<OutputScale>,
@@ -287,6 +293,7 @@ impl Overrides {
         rc.dagger_end_share = self.dagger_end_share.or(rc.dagger_end_share);
         rc.starts = self.starts.unwrap_or(rc.starts);
         rc.base_cross = self.base_cross.unwrap_or(rc.base_cross);
+        rc.keep_best = self.keep_best.unwrap_or(rc.keep_best);
         rc.output_scale = self.output_scale.unwrap_or(rc.output_scale);
     }
 }
@@ -350,6 +357,8 @@ pub struct RecipeConfig {
     /// Train rows per fit drawn from the teacher's moves across the yaw axis (see
     /// [`cross_pool_moves`]), in the base part; 0 = none.
     pub base_cross: usize,
+    /// Selection moves per fit ([`keep_best_moves`]); 0 = the last fit is the recipe's model.
+    pub keep_best: usize,
     /// Where the fits' output normalisation comes from.
     pub output_scale: OutputScale,
 }
@@ -402,6 +411,31 @@ pub fn cross_pool(k: usize, seed: u64) -> Dataset {
     all.select(&moving)
 }
 
+/// The selection moves of `--keep-best k`: `k` seeded moves from rest drawn as the documented
+/// screens draw theirs ([`validate::random_moves`]), by the recipe's seed + 7000, which none
+/// of the documented screens (seeds 7, 555, 777–780, 901, 2024) uses.
+pub fn keep_best_moves(k: usize, seed: u64) -> Vec<reach_shared::scenario::Scenario> {
+    validate::random_moves(seed.wrapping_add(7000), k, 0.0, 15.0)
+}
+
+/// How a fit did on the selection moves: ordered so that the better fit is the smaller key
+/// (fewer arms lost, then more moves that meet every goal; the caller keeps the earlier fit of
+/// two equal ones).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub struct Selection {
+    pub lost: usize,
+    pub missed: usize,
+}
+
+impl Selection {
+    pub fn of(s: &validate::Summary) -> Self {
+        Self {
+            lost: s.lost,
+            missed: s.moves - s.every_goal_met,
+        }
+    }
+}
+
 /// Train rows per fit of the default recipe (R13: 30k; docs/learning.md).
 const DEFAULT_TRAIN_SIZE: usize = 30_000;
 
@@ -446,6 +480,7 @@ pub fn recipe(r: Recipe, seed: u64) -> RecipeConfig {
             dagger_end_share: None,
             starts: 0,
             base_cross: 0,
+            keep_best: 0,
             output_scale: OutputScale::Train,
         },
         // The shipped recipe (docs/learning.md, variant R13): samples spread over 25× more moves
@@ -515,6 +550,7 @@ pub fn recipe(r: Recipe, seed: u64) -> RecipeConfig {
             // arms frozen on fresh seeded moves (docs/learning.md), so it stays off.
             starts: 0,
             base_cross: 2000,
+            keep_best: 0,
             output_scale: OutputScale::Train,
         },
     }
@@ -876,13 +912,38 @@ pub fn run_recipe(
     let mut first = base.clone();
     first.extend(&start_rows(rc.fit.seed + 900));
     first.extend(&cross_rows(rc.fit.seed + 910));
+    if rc.keep_best > 0 {
+        meta.insert("recipe_keep_best".into(), rc.keep_best.to_string());
+    }
     let with_rounds = |k: usize| {
         let mut m = meta.clone();
         m.insert("dagger_rounds".into(), k.to_string());
         m
     };
+    // `--keep-best`: every fit screened on the same selection moves; the best so far is kept.
+    let selection = keep_best_moves(rc.keep_best, rc.fit.seed);
+    let mut best: Option<(Selection, usize, Model)> = None;
+    let mut screen = |k: usize, m: &Model| {
+        if selection.is_empty() {
+            return;
+        }
+        let t = std::time::Instant::now();
+        let (_, s) = validate::compare(&m.network(), &selection);
+        let sel = Selection::of(&s);
+        eprintln!(
+            "keep-best: fit {k} on {} selection moves: {} lost, {} meet every goal ({:.1} s)",
+            s.moves,
+            s.lost,
+            s.every_goal_met,
+            t.elapsed().as_secs_f64()
+        );
+        if best.as_ref().is_none_or(|(b, _, _)| sel < *b) {
+            best = Some((sel, k, m.clone()));
+        }
+    };
     let mut f = fit_and_report(&first, &hold, &fit_cfg, with_rounds(0));
     on_fit(0, &f.model);
+    screen(0, &f.model);
     // DAgger: aggregate every round's visited states (labelled by the teacher); each refit draws
     // a third of the train set from the base data (start rows included) and two thirds from the
     // aggregate.
@@ -933,8 +994,15 @@ pub fn run_recipe(
         train.extend(&new);
         f = fit_and_report(&train, &hold, &fit_cfg, with_rounds(round + 1));
         on_fit(round + 1, &f.model);
+        screen(round + 1, &f.model);
     }
-    f.model
+    match best {
+        Some((_, k, m)) => {
+            eprintln!("keep-best: fit {k} kept (the fit after {k} DAgger rounds)");
+            m
+        }
+        None => f.model,
+    }
 }
 
 fn print_validation(rows: &[validate::Compared], s: &validate::Summary) {
@@ -970,9 +1038,11 @@ fn print_validation(rows: &[validate::Compared], s: &validate::Summary) {
         }
     }
     println!(
-        "{} moves: {} below 2.5 mm; final median {:.3} mm, worst {:.3} mm; worst |rise - teacher| {:.2} %; \
+        "{} moves: {} lost, {} meet every goal; {} below 2.5 mm; final median {:.3} mm, worst {:.3} mm; worst |rise - teacher| {:.2} %; \
          worst overshoot {:.3} mm; worst path {:.2} mm (teacher {:.2} mm)",
         s.moves,
+        s.lost,
+        s.every_goal_met,
         s.reached_2_5mm,
         s.median_final_mm,
         s.worst_final_mm,

@@ -125,10 +125,38 @@ pub struct Compared {
     pub rise_rel: f64,
 }
 
+/// Issue #3's per-move goals for the frozen network (docs/learning.md): final error below this,
+/// m...
+pub const GOAL_FINAL_M: f64 = 1e-3;
+/// ...a rise time within this share of the teacher's on the same move, either way...
+pub const GOAL_RISE_REL: f64 = 0.05;
+/// ...an overshoot below this, m...
+pub const GOAL_OVERSHOOT_M: f64 = 5e-4;
+/// ...and a path within this of the straight line, m (and the arm not lost).
+pub const GOAL_PATH_M: f64 = 1e-2;
+
+impl Compared {
+    /// The move meets every per-move goal at once (`scripts/screen_tails.py` counts the same):
+    /// not lost, final error, rise, overshoot and path within the `GOAL_*` bounds. A move that
+    /// never rose to 90 % (rise NaN or infinite) misses.
+    pub fn meets_every_goal(&self) -> bool {
+        let n = &self.net;
+        !n.lost
+            && n.final_error < GOAL_FINAL_M
+            && self.rise_rel.abs() <= GOAL_RISE_REL
+            && n.overshoot < GOAL_OVERSHOOT_M
+            && n.path_deviation <= GOAL_PATH_M
+    }
+}
+
 /// Summary over the validation set.
 #[derive(Debug, Clone, Serialize)]
 pub struct Summary {
     pub moves: usize,
+    /// Moves the network lost (the plant's protective stop caught them).
+    pub lost: usize,
+    /// Moves that meet every per-move goal ([`Compared::meets_every_goal`]).
+    pub every_goal_met: usize,
     /// Moves with final error below 2.5 mm (the paper's figure).
     pub reached_2_5mm: usize,
     pub median_final_mm: f64,
@@ -193,6 +221,8 @@ pub fn compare(net: &RbfNetwork, moves: &[Scenario]) -> (Vec<Compared>, Summary)
     let worst = |f: &dyn Fn(&Compared) -> f64| worst(rows.iter().map(f));
     let s = Summary {
         moves: rows.len(),
+        lost: rows.iter().filter(|r| r.net.lost).count(),
+        every_goal_met: rows.iter().filter(|r| r.meets_every_goal()).count(),
         reached_2_5mm: finals.iter().filter(|f| **f < 2.5).count(),
         median_final_mm: median(finals.clone()),
         worst_final_mm: worst(&|r| final_mm(&r.net)),
@@ -429,6 +459,67 @@ pub fn teacher_cross(seed: u64, n: usize, stride: usize) -> Dataset {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Every per-move goal counts: one figure just past its bound, or a lost arm, or a rise that
+    /// never came, misses; just inside every bound meets.
+    #[test]
+    fn every_goal_needs_each_of_the_five() {
+        let m = MoveMetrics {
+            index: 0,
+            start: [0.0; 3],
+            target: [0.0; 3],
+            damping: 600.0,
+            payload: 0.0,
+            distance: 0.3,
+            final_error: 0.99e-3,
+            rise_s: 1.0,
+            overshoot: 0.49e-3,
+            path_deviation: 10e-3,
+            duration_s: 2.0,
+            max_torque: 10.0,
+            max_joint_speed: 1.0,
+            rest_ripple: 0.0,
+            lost: false,
+            off_track: false,
+        };
+        let c = |net: MoveMetrics, rise_rel: f64| Compared {
+            net,
+            teacher: m,
+            rise_rel,
+        };
+        assert!(c(m, 0.05).meets_every_goal() && c(m, -0.05).meets_every_goal());
+        for (what, net, rise) in [
+            ("rise", m, 0.051),
+            ("rise never came", m, f64::NAN),
+            (
+                "end",
+                MoveMetrics {
+                    final_error: 1e-3,
+                    ..m
+                },
+                0.0,
+            ),
+            (
+                "overshoot",
+                MoveMetrics {
+                    overshoot: 0.5e-3,
+                    ..m
+                },
+                0.0,
+            ),
+            (
+                "path",
+                MoveMetrics {
+                    path_deviation: 10.01e-3,
+                    ..m
+                },
+                0.0,
+            ),
+            ("lost", MoveMetrics { lost: true, ..m }, 0.0),
+        ] {
+            assert!(!c(net, rise).meets_every_goal(), "{what}");
+        }
+    }
 
     #[test]
     fn axis_moves_start_near_the_yaw_axis_and_are_long() {
