@@ -152,9 +152,10 @@ fn save_rounds_writes_what_fewer_rounds_would() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-/// `--keep-best K` screens every fit on K seeded moves of the recipe's own (seed + 7000) and
-/// writes the best of them byte for byte: fewest arms lost, then most moves that meet every
-/// per-move goal, then the earliest fit. Checked against `validate` on each saved round.
+/// `--keep-best K --keep-best-cross X` screens every fit on K seeded moves from rest and X of
+/// the cross set, the recipe's own (seed + 7000), and writes the best of them byte for byte:
+/// fewest arms lost, then most moves that meet every per-move goal, then the earliest fit.
+/// Checked against `validate` of both sets on each saved round.
 #[test]
 fn keep_best_writes_the_best_screened_fit() {
     let (_, controller, _) = common::bins();
@@ -169,17 +170,19 @@ fn keep_best_writes_the_best_screened_fit() {
         &[
             "--keep-best",
             "12",
+            "--keep-best-cross",
+            "4",
             "--save-rounds",
             saved.to_str().unwrap(),
         ],
     );
     let round = |k: usize| saved.join(format!("round-{k}.safetensors"));
-    // The small recipe's seed is 3: the selection moves are `validate --seed 7003`.
-    let score = |k: usize| {
+    // The small recipe's seed is 3: the selection moves are `validate --seed 7003` of the
+    // random set and of the cross set.
+    let set = |k: usize, set: &str, moves: &str| {
         let out = Command::new(&controller)
-            .args([
-                "validate", "--moves", "12", "--seed", "7003", "--json", "--model",
-            ])
+            .args(["validate", "--seed", "7003", "--json", "--set", set])
+            .args(["--moves", moves, "--model"])
             .arg(round(k))
             .output()
             .expect("running reach-controller validate");
@@ -192,6 +195,10 @@ fn keep_best_writes_the_best_screened_fit() {
         let s = &v["summary"];
         let n = |f: &str| s[f].as_u64().unwrap_or_else(|| panic!("summary.{f}"));
         (n("lost"), n("moves") - n("every_goal_met"))
+    };
+    let score = |k: usize| {
+        let (r, x) = (set(k, "random", "12"), set(k, "cross", "4"));
+        (r.0 + x.0, r.1 + x.1)
     };
     let scores: Vec<_> = (0..=2).map(score).collect();
     // The first of the smallest (lost, missed): `min_by_key` keeps the first of equal keys.

@@ -236,6 +236,11 @@ pub struct Overrides {
     /// fit (0 = keep the last fit).
     #[arg(long)]
     pub keep_best: Option<usize>,
+    /// Add this many seeded moves of the cross set (their line within 0.15 m of the yaw axis,
+    /// by the same seed) to the selection moves of `--keep-best`, where the arms are lost about
+    /// five times as often as on random moves.
+    #[arg(long)]
+    pub keep_best_cross: Option<usize>,
     /// Where every fit's output normalisation (and so its ε-tube in Nm) comes from.
     #[arg(long, value_enum)]
     pub output_scale: Option<OutputScale>,
@@ -294,6 +299,7 @@ impl Overrides {
         rc.starts = self.starts.unwrap_or(rc.starts);
         rc.base_cross = self.base_cross.unwrap_or(rc.base_cross);
         rc.keep_best = self.keep_best.unwrap_or(rc.keep_best);
+        rc.keep_best_cross = self.keep_best_cross.unwrap_or(rc.keep_best_cross);
         rc.output_scale = self.output_scale.unwrap_or(rc.output_scale);
     }
 }
@@ -359,6 +365,8 @@ pub struct RecipeConfig {
     pub base_cross: usize,
     /// Selection moves per fit ([`keep_best_moves`]); 0 = the last fit is the recipe's model.
     pub keep_best: usize,
+    /// Selection moves of the cross set per fit, added to `keep_best`'s.
+    pub keep_best_cross: usize,
     /// Where the fits' output normalisation comes from.
     pub output_scale: OutputScale,
 }
@@ -411,11 +419,15 @@ pub fn cross_pool(k: usize, seed: u64) -> Dataset {
     all.select(&moving)
 }
 
-/// The selection moves of `--keep-best k`: `k` seeded moves from rest drawn as the documented
-/// screens draw theirs ([`validate::random_moves`]), by the recipe's seed + 7000, which none
-/// of the documented screens (seeds 7, 555, 777–780, 901, 2024) uses.
-pub fn keep_best_moves(k: usize, seed: u64) -> Vec<reach_shared::scenario::Scenario> {
-    validate::random_moves(seed.wrapping_add(7000), k, 0.0, 15.0)
+/// The selection moves of `--keep-best k --keep-best-cross x`: `k` seeded moves from rest drawn
+/// as the documented screens draw theirs ([`validate::random_moves`]) and `x` of the cross set
+/// ([`validate::cross_moves`]), both by the recipe's seed + 7000, which none of the documented
+/// screens (seeds 7, 555, 777–780, 901, 2024) uses.
+pub fn keep_best_moves(k: usize, x: usize, seed: u64) -> Vec<reach_shared::scenario::Scenario> {
+    let seed = seed.wrapping_add(7000);
+    let mut moves = validate::random_moves(seed, k, 0.0, 15.0);
+    moves.extend(validate::cross_moves(seed, x, 0.0, 15.0));
+    moves
 }
 
 /// How a fit did on the selection moves: ordered so that the better fit is the smaller key
@@ -481,6 +493,7 @@ pub fn recipe(r: Recipe, seed: u64) -> RecipeConfig {
             starts: 0,
             base_cross: 0,
             keep_best: 0,
+            keep_best_cross: 0,
             output_scale: OutputScale::Train,
         },
         // The shipped recipe (docs/learning.md, variant R13): samples spread over 25× more moves
@@ -551,6 +564,7 @@ pub fn recipe(r: Recipe, seed: u64) -> RecipeConfig {
             starts: 0,
             base_cross: 2000,
             keep_best: 0,
+            keep_best_cross: 0,
             output_scale: OutputScale::Train,
         },
     }
@@ -915,13 +929,19 @@ pub fn run_recipe(
     if rc.keep_best > 0 {
         meta.insert("recipe_keep_best".into(), rc.keep_best.to_string());
     }
+    if rc.keep_best_cross > 0 {
+        meta.insert(
+            "recipe_keep_best_cross".into(),
+            rc.keep_best_cross.to_string(),
+        );
+    }
     let with_rounds = |k: usize| {
         let mut m = meta.clone();
         m.insert("dagger_rounds".into(), k.to_string());
         m
     };
     // `--keep-best`: every fit screened on the same selection moves; the best so far is kept.
-    let selection = keep_best_moves(rc.keep_best, rc.fit.seed);
+    let selection = keep_best_moves(rc.keep_best, rc.keep_best_cross, rc.fit.seed);
     let mut best: Option<(Selection, usize, Model)> = None;
     let mut screen = |k: usize, m: &Model| {
         if selection.is_empty() {
