@@ -521,11 +521,17 @@ pub fn recipe(r: Recipe, seed: u64) -> RecipeConfig {
         // (`dagger_cross`; in the world frame they thinned the rest of the model, in the arm
         // frame they no longer do) and stops at four rounds: 119 misses of the per-move goals
         // on the screens against R14's 149, 20 moves above 1 mm against 44 (docs/learning.md).
-        // R16 (shipped) puts 2000 rows of the teacher's own moves across the axis in every
-        // fit's base part (`base_cross`, [`cross_pool`]) and stops at two rounds: no arm lost
-        // frozen in the 4300 moves of the screens and the two sets (R15: 12), 117 misses of
-        // the per-move goals on the screens (R15: 119); its rounds 3 and 4 met more goals
-        // (105, 112 misses) but lost 10 and 12 arms (docs/learning.md).
+        // R16 puts 2000 rows of the teacher's own moves across the axis in every fit's base
+        // part (`base_cross`, [`cross_pool`]) and stops at two rounds: no arm lost frozen in
+        // the 4300 moves of the screens and the two sets (R15: 12), 117 misses of the
+        // per-move goals on the screens (R15: 119); its rounds 3 and 4 met more goals (105,
+        // 112 misses) but lost 10 and 12 arms (docs/learning.md).
+        // R17 (shipped) puts 8000 such rows in every fit's base part (of its 10 000) and
+        // stops at two rounds: 87 misses of the per-move goals on the screens (R16: 117), 6
+        // moves above 1 mm (R16: 29), 3 arms lost frozen in the 4300 moves (R16: none; two
+        // of them on moves where the teacher itself peaks at 17.8 and 20.0 rad/s). 4000 rows
+        // (round 3) met fewer goals and lost as many; its own round 3 lost 6 arms in the 300
+        // moves of seed 555 and the cross set alone (docs/learning.md).
         Recipe::Default => RecipeConfig {
             generation: GenConfig {
                 samples: 1_000_000,
@@ -562,7 +568,7 @@ pub fn recipe(r: Recipe, seed: u64) -> RecipeConfig {
             // `--starts 2000` (variant K) fits the first 0.2 s of moves better but lost more
             // arms frozen on fresh seeded moves (docs/learning.md), so it stays off.
             starts: 0,
-            base_cross: 2000,
+            base_cross: 8000,
             keep_best: 0,
             keep_best_cross: 0,
             output_scale: OutputScale::Train,
