@@ -526,12 +526,13 @@ pub fn recipe(r: Recipe, seed: u64) -> RecipeConfig {
         // the 4300 moves of the screens and the two sets (R15: 12), 117 misses of the
         // per-move goals on the screens (R15: 119); its rounds 3 and 4 met more goals (105,
         // 112 misses) but lost 10 and 12 arms (docs/learning.md).
-        // R17 (shipped) puts 8000 such rows in every fit's base part (of its 10 000) and
-        // stops at two rounds: 87 misses of the per-move goals on the screens (R16: 117), 6
-        // moves above 1 mm (R16: 29), 3 arms lost frozen in the 4300 moves (R16: none; two
-        // of them on moves where the teacher itself peaks at 17.8 and 20.0 rad/s). 4000 rows
-        // (round 3) met fewer goals and lost as many; its own round 3 lost 6 arms in the 300
-        // moves of seed 555 and the cross set alone (docs/learning.md).
+        // R17 (shipped) puts 8000 such rows in every fit's base part (of a refit's 10 000,
+        // of the base fit's 30 000) and stops at two rounds: 87 misses of the per-move goals
+        // on the screens (R16: 117), 6 moves above 1 mm (R16: 29), 3 arms lost frozen in the
+        // 4300 moves (R16: none; two of them on moves where the teacher itself peaks at 17.8
+        // and 20.0 rad/s). 4000 rows (round 3) met fewer goals and lost as many; its own
+        // round 3 lost 6 arms in the 300 moves of seed 555 and the cross set alone
+        // (docs/learning.md).
         Recipe::Default => RecipeConfig {
             generation: GenConfig {
                 samples: 1_000_000,
