@@ -122,8 +122,9 @@ pub struct TrainArgs {
     #[arg(long)]
     pub quiet: bool,
     /// Also write the model of every fit to DIR/round-K.safetensors (K = the DAgger rounds
-    /// behind it, 0 = the base fit): the bytes `train --dagger-rounds K` would write, so one run
-    /// gives a study of the round count.
+    /// behind it, 0 = the base fit): the bytes a run of `--dagger-rounds K` writes when it keeps
+    /// its last fit (always with `--keep-best 0 --keep-best-cross 0`), so one run gives a study
+    /// of the round count.
     #[arg(long, value_name = "DIR")]
     pub save_rounds: Option<std::path::PathBuf>,
     /// Overrides of the recipe, for studies (see docs/learning.md).
@@ -233,12 +234,12 @@ pub struct Overrides {
     /// Screen every fit (the base fit and each round's refit) on this many seeded moves from
     /// rest of the recipe's own (seed + 7000, not a documented screen's) and keep the best: the
     /// fewest arms lost, then the most moves that meet every per-move goal, then the earliest
-    /// fit (0 = keep the last fit).
+    /// fit (0 with `--keep-best-cross 0`: keep the last fit). The default recipe's: 1000.
     #[arg(long)]
     pub keep_best: Option<usize>,
     /// Add this many seeded moves of the cross set (their line within 0.15 m of the yaw axis,
     /// by the same seed) to the selection moves of `--keep-best`, where the arms are lost about
-    /// five times as often as on random moves.
+    /// five times as often as on random moves. The default recipe's: 300.
     #[arg(long)]
     pub keep_best_cross: Option<usize>,
     /// Where every fit's output normalisation (and so its ε-tube in Nm) comes from.
@@ -527,12 +528,16 @@ pub fn recipe(r: Recipe, seed: u64) -> RecipeConfig {
         // per-move goals on the screens (R15: 119); its rounds 3 and 4 met more goals (105,
         // 112 misses) but lost 10 and 12 arms (docs/learning.md).
         // R17 (shipped) puts 8000 such rows in every fit's base part (of a refit's 10 000,
-        // of the base fit's 30 000) and stops at two rounds: 87 misses of the per-move goals
+        // of the base fit's 30 000) and keeps round 2: 87 misses of the per-move goals
         // on the screens (R16: 117), 6 moves above 1 mm (R16: 29), 3 arms lost frozen in the
         // 4300 moves (R16: none; two of them on moves where the teacher itself peaks at 17.8
         // and 20.0 rad/s). 4000 rows (round 3) met fewer goals and lost as many; its own
         // round 3 lost 6 arms in the 300 moves of seed 555 and the cross set alone
-        // (docs/learning.md).
+        // (docs/learning.md). Since session 36 the recipe runs three rounds and keeps the
+        // best fit on 1000 + 300 selection moves of its own (`keep_best`, seed 7001, which no
+        // documented screen uses) instead of stopping where the screens said: on R16's run
+        // and on R17's it keeps round 2 (R17's: 2 arms lost of 1300 against round 3's 11),
+        // so the shipped network is R17's, tensor for tensor, and only the metadata differs.
         Recipe::Default => RecipeConfig {
             generation: GenConfig {
                 samples: 1_000_000,
@@ -554,7 +559,7 @@ pub fn recipe(r: Recipe, seed: u64) -> RecipeConfig {
                 cache_mb: full_kernel_mib(DEFAULT_TRAIN_SIZE),
                 ..FitConfig::default()
             },
-            dagger_rounds: 2,
+            dagger_rounds: 3,
             dagger_moves: 600,
             dagger_stride: 20,
             dagger_long: 200,
@@ -570,8 +575,8 @@ pub fn recipe(r: Recipe, seed: u64) -> RecipeConfig {
             // arms frozen on fresh seeded moves (docs/learning.md), so it stays off.
             starts: 0,
             base_cross: 8000,
-            keep_best: 0,
-            keep_best_cross: 0,
+            keep_best: 1000,
+            keep_best_cross: 300,
             output_scale: OutputScale::Train,
         },
     }
