@@ -50,6 +50,13 @@ fn train_small(
             "3",
         ])
         .args(extra)
+        // The default recipe keeps the best fit on 1300 selection moves per fit; these small
+        // runs keep their last fit unless a test asks for the selection itself.
+        .args(if extra.contains(&"--keep-best") {
+            &[][..]
+        } else {
+            &["--keep-best", "0", "--keep-best-cross", "0"][..]
+        })
         .arg("--out")
         .arg(out)
         .output()
