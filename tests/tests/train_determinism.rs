@@ -3,7 +3,8 @@
 //! the start pool of `--starts`, the per-row tubes of `--epsilon-end` and the fixed output
 //! normalisation of `--output-scale base`, the per-joint tubes of `--epsilon-nm`, the DAgger
 //! moves' EBP rate of `--dagger-eta`, the axis moves of `--dagger-axis`, the release moves of
-//! `--dagger-release` and the teacher's cross rows of `--base-cross`.
+//! `--dagger-release`, the teacher's cross rows of `--base-cross`, the nearer cross moves of `--cross-rho`
+//! and the teacher's starts near the yaw axis of `--axis-starts`.
 
 #[path = "faults_common.rs"]
 mod common;
@@ -102,6 +103,11 @@ fn train_is_bit_for_bit_repeatable_across_thread_counts() {
         ("--dagger-spread", "0"),
         // Rows from the teacher's own moves across the yaw axis in every fit's base part.
         ("--base-cross", "50"),
+        // The recipe's moves across the yaw axis (its DAgger cross moves and its cross pool)
+        // drawn with their line nearer the axis.
+        ("--cross-rho", "0.08"),
+        // Rows from the teacher's first 0.2 s of moves from rest near the yaw axis.
+        ("--axis-starts", "60"),
     ] {
         let one = run("1", "one.safetensors", &[flag, value]);
         let two = run("2", "two.safetensors", &[flag, value]);

@@ -199,7 +199,8 @@ pub struct Overrides {
     /// 0.3 m of it, at least 0.4 m above or below the shoulder).
     #[arg(long)]
     pub dagger_axis: Option<usize>,
-    /// Extra DAgger moves per round whose straight line passes within 0.15 m of the yaw axis.
+    /// Extra DAgger moves per round whose straight line passes near the yaw axis (within
+    /// `--cross-rho`, 0.15 m in the shipped recipe).
     #[arg(long)]
     pub dagger_cross: Option<usize>,
     /// Extra DAgger moves per round with a random payload (0–2 kg), the network adapting.
@@ -228,9 +229,19 @@ pub struct Overrides {
     #[arg(long)]
     pub starts: Option<usize>,
     /// Train rows per fit drawn from the teacher's own moves across the yaw axis (their line
-    /// within 0.15 m of it), in place of as many base rows (0 = none).
+    /// within `--cross-rho` of it, 0.15 m in the shipped recipe), in place of as many base rows
+    /// (0 = none).
     #[arg(long)]
     pub base_cross: Option<usize>,
+    /// Train rows per fit drawn from the teacher's first 0.2 s of moves from rest that start
+    /// within 0.35 m of the yaw axis (any target), in place of as many base rows (0 = none).
+    #[arg(long)]
+    pub axis_starts: Option<usize>,
+    /// How near the yaw axis (m) the lines of the recipe's moves across it pass: the DAgger
+    /// moves of `--dagger-cross` and the teacher's moves of `--base-cross` (the shipped recipe:
+    /// 0.15, the cross set's; the selection moves of `--keep-best-cross` keep 0.15).
+    #[arg(long)]
+    pub cross_rho: Option<f64>,
     /// Screen every fit (the base fit and each round's refit) on this many seeded moves from
     /// rest of the recipe's own (seed + 7000, not a documented screen's) and keep the best: the
     /// fewest arms lost, then the most moves that meet every per-move goal, then the earliest
@@ -299,6 +310,8 @@ impl Overrides {
         rc.dagger_end_share = self.dagger_end_share.or(rc.dagger_end_share);
         rc.starts = self.starts.unwrap_or(rc.starts);
         rc.base_cross = self.base_cross.unwrap_or(rc.base_cross);
+        rc.cross_rho = self.cross_rho.unwrap_or(rc.cross_rho);
+        rc.axis_starts = self.axis_starts.unwrap_or(rc.axis_starts);
         rc.keep_best = self.keep_best.unwrap_or(rc.keep_best);
         rc.keep_best_cross = self.keep_best_cross.unwrap_or(rc.keep_best_cross);
         rc.output_scale = self.output_scale.unwrap_or(rc.output_scale);
@@ -364,6 +377,11 @@ pub struct RecipeConfig {
     /// Train rows per fit drawn from the teacher's moves across the yaw axis (see
     /// [`cross_pool_moves`]), in the base part; 0 = none.
     pub base_cross: usize,
+    /// How near the yaw axis the lines of the DAgger cross moves and of the cross pool pass, m.
+    pub cross_rho: f64,
+    /// Train rows per fit drawn from the teacher's starts near the yaw axis (see
+    /// [`axis_start_pool`]), in the base part; 0 = none.
+    pub axis_starts: usize,
     /// Selection moves per fit ([`keep_best_moves`]); 0 = the last fit is the recipe's model.
     pub keep_best: usize,
     /// Selection moves of the cross set per fit, added to `keep_best`'s.
@@ -406,18 +424,27 @@ pub const CROSS_POOL_STRIDE: usize = 10;
 
 /// The cross pool of `k` base-cross rows per fit (`--base-cross`): the moving rows (tip error
 /// at least [`fit::END_RADIUS_M`]) of the teacher's [`cross_pool_moves`] moves across the yaw
-/// axis, every [`CROSS_POOL_STRIDE`]th state. Measured at k = 2000: 200 moves, 51 876 of their
+/// axis (their line within `rho` m of it), every [`CROSS_POOL_STRIDE`]th state. Measured at k = 2000: 200 moves, 51 876 of their
 /// 112 282 rows moving (the settle at the end is what the base data are full of already).
-pub fn cross_pool(k: usize, seed: u64) -> Dataset {
+pub fn cross_pool(k: usize, seed: u64, rho: f64) -> Dataset {
     let all = validate::teacher_cross(
         seed.wrapping_add(6000),
         cross_pool_moves(k),
         CROSS_POOL_STRIDE,
+        rho,
     );
     let moving: Vec<usize> = (0..all.len())
         .filter(|&i| !fit::near_end(&all.row(i).0))
         .collect();
     all.select(&moving)
+}
+
+/// The axis-start pool of `k` rows per fit (`--axis-starts`): the teacher's first
+/// [`START_WINDOW_S`] of `k / 2` moves from rest near the yaw axis
+/// ([`validate::teacher_axis_starts`], every 10th state: about 20 rows per move, ten for each
+/// row a fit draws), by the recipe's seed + 8000.
+pub fn axis_start_pool(k: usize, seed: u64) -> Dataset {
+    validate::teacher_axis_starts(seed.wrapping_add(8000), k.div_ceil(2), START_WINDOW_S, 10)
 }
 
 /// The selection moves of `--keep-best k --keep-best-cross x`: `k` seeded moves from rest drawn
@@ -493,6 +520,8 @@ pub fn recipe(r: Recipe, seed: u64) -> RecipeConfig {
             dagger_end_share: None,
             starts: 0,
             base_cross: 0,
+            cross_rho: validate::CROSS_RHO_M,
+            axis_starts: 0,
             keep_best: 0,
             keep_best_cross: 0,
             output_scale: OutputScale::Train,
@@ -575,6 +604,8 @@ pub fn recipe(r: Recipe, seed: u64) -> RecipeConfig {
             // arms frozen on fresh seeded moves (docs/learning.md), so it stays off.
             starts: 0,
             base_cross: 8000,
+            cross_rho: validate::CROSS_RHO_M,
+            axis_starts: 0,
             keep_best: 1000,
             keep_best_cross: 300,
             output_scale: OutputScale::Train,
@@ -641,10 +672,16 @@ fn check_row_boxes(
 
 /// `--dagger-eta` (a finite rate >= 0; 0 freezes the loaded DAgger moves),
 /// `--dagger-max-speed` (a finite speed > 0), `--dagger-spread` and `--dagger-end-share` (each
-/// from 0 to 1) of `train`.
+/// from 0 to 1) and `--cross-rho` (0.02 to 1 m) of `train`.
 fn check_dagger(o: &Overrides) -> Result<(), ExitCode> {
     if o.dagger_eta.is_some_and(|e| !(e >= 0.0 && e.is_finite())) {
         return Err(fail("--dagger-eta must be a finite number >= 0"));
+    }
+    // Below a few cm the draw of moves whose line passes that near the axis gets slow.
+    if o.cross_rho.is_some_and(|r| !(0.02..=1.0).contains(&r)) {
+        return Err(fail(
+            "--cross-rho must be a distance from 0.02 to 1 (m) from the yaw axis",
+        ));
     }
     if o.dagger_max_speed
         .is_some_and(|v| !(v > 0.0 && v.is_finite()))
@@ -847,10 +884,14 @@ pub fn run_recipe(
         generation.stride,
         t.elapsed().as_secs_f64()
     );
-    let starts = rc.starts.min(rc.fit.train_size / 3);
-    // Start and cross rows together take at most a third of a fit: a refit's base part.
-    let crossing = rc.base_cross.min(rc.fit.train_size / 3 - starts);
-    let idx = fit::pick(d.len(), rc.fit.train_size - starts - crossing, rc.fit.seed);
+    let third = rc.fit.train_size / 3;
+    let starts = rc.starts.min(third);
+    // Start, axis-start and cross rows together take at most a third of a fit: a refit's base
+    // part.
+    let axis_starts = rc.axis_starts.min(third - starts);
+    let crossing = rc.base_cross.min(third - starts - axis_starts);
+    let pooled = starts + axis_starts + crossing;
+    let idx = fit::pick(d.len(), rc.fit.train_size - pooled, rc.fit.seed);
     let hold = d.select(&holdout_idx(d.len(), &idx, 20_000, rc.fit.seed));
     let start_pool = if starts > 0 {
         let p = data::generate(&start_pool_config(starts, rc.fit.seed));
@@ -870,7 +911,7 @@ pub fn run_recipe(
     let start_rows = |seed: u64| draw(&start_pool, starts, seed);
     let cross_pool = if crossing > 0 {
         let t = std::time::Instant::now();
-        let p = cross_pool(crossing, rc.fit.seed);
+        let p = cross_pool(crossing, rc.fit.seed, rc.cross_rho);
         eprintln!(
             "cross pool: {} moving rows from the teacher's {} moves across the yaw axis in {:.1} s",
             p.len(),
@@ -882,6 +923,18 @@ pub fn run_recipe(
         Dataset::default()
     };
     let cross_rows = |seed: u64| draw(&cross_pool, crossing, seed);
+    let axis_pool = if axis_starts > 0 {
+        let p = axis_start_pool(axis_starts, rc.fit.seed);
+        eprintln!(
+            "axis-start pool: {} rows from the teacher's first {START_WINDOW_S} s of {} moves from rest near the yaw axis",
+            p.len(),
+            axis_starts.div_ceil(2)
+        );
+        p
+    } else {
+        Dataset::default()
+    };
+    let axis_rows = |seed: u64| draw(&axis_pool, axis_starts, seed);
     let mut meta = HashMap::new();
     meta.insert("recipe_samples".into(), generation.samples.to_string());
     meta.insert("recipe_stride".into(), generation.stride.to_string());
@@ -920,6 +973,13 @@ pub fn run_recipe(
     if crossing > 0 {
         meta.insert("recipe_base_cross".into(), crossing.to_string());
     }
+    // Recorded off the cross set's distance only, so that the models before it keep their bytes.
+    if (crossing > 0 || rc.dagger_cross > 0) && rc.cross_rho != validate::CROSS_RHO_M {
+        meta.insert("recipe_cross_rho".into(), rc.cross_rho.to_string());
+    }
+    if axis_starts > 0 {
+        meta.insert("recipe_axis_starts".into(), axis_starts.to_string());
+    }
     if starts > 0 {
         meta.insert("recipe_starts".into(), starts.to_string());
         meta.insert("recipe_start_window_s".into(), START_WINDOW_S.to_string());
@@ -938,6 +998,7 @@ pub fn run_recipe(
     let mut first = base.clone();
     first.extend(&start_rows(rc.fit.seed + 900));
     first.extend(&cross_rows(rc.fit.seed + 910));
+    first.extend(&axis_rows(rc.fit.seed + 920));
     if rc.keep_best > 0 {
         meta.insert("recipe_keep_best".into(), rc.keep_best.to_string());
     }
@@ -990,6 +1051,7 @@ pub fn run_recipe(
                 long: rc.dagger_long,
                 axis: rc.dagger_axis,
                 cross: rc.dagger_cross,
+                cross_rho: rc.cross_rho,
                 payload: rc.dagger_payload,
                 stride: rc.dagger_stride,
                 max_speed: rc.dagger_max_speed,
@@ -1001,11 +1063,12 @@ pub fn run_recipe(
         let keep = rc.fit.train_size / 3;
         let mut train = base.select(&fit::pick(
             base.len(),
-            keep - starts - crossing,
+            keep - pooled,
             rc.fit.seed + round as u64,
         ));
         train.extend(&start_rows(rc.fit.seed + 901 + round as u64));
         train.extend(&cross_rows(rc.fit.seed + 911 + round as u64));
+        train.extend(&axis_rows(rc.fit.seed + 921 + round as u64));
         let new = agg.select(&fit::pick_spread(
             &agg,
             rc.fit.train_size - keep,
@@ -1014,13 +1077,14 @@ pub fn run_recipe(
             rc.dagger_end_share,
         ));
         eprintln!(
-            "dagger round {}: {} visited states labelled ({} aggregated), training on {} base ({} start rows, {} cross rows) + {} visited",
+            "dagger round {}: {} visited states labelled ({} aggregated), training on {} base ({} start rows, {} cross rows, {} axis-start rows) + {} visited",
             round + 1,
             extra.len(),
             agg.len(),
             train.len(),
             starts,
             crossing,
+            axis_starts,
             new.len()
         );
         train.extend(&new);
@@ -1219,6 +1283,18 @@ mod tests {
             for bad in [-0.1, 1.5, f64::NAN, f64::INFINITY] {
                 assert!(!ok(bad), "{name} {bad}");
             }
+        }
+        // --cross-rho: a distance from the axis, not so small that the draw of moves stalls.
+        let rho = |r| {
+            check_dagger(&Overrides {
+                cross_rho: Some(r),
+                ..Overrides::default()
+            })
+            .is_ok()
+        };
+        assert!(rho(0.02) && rho(0.1) && rho(1.0));
+        for bad in [0.0, 0.01, -0.1, 1.5, f64::NAN, f64::INFINITY] {
+            assert!(!rho(bad), "--cross-rho {bad}");
         }
     }
 
@@ -1606,7 +1682,7 @@ mod tests {
     /// more near the axis than in the paper's procedure, and the same rows for a seed.
     #[test]
     fn the_cross_pool_holds_moving_rows_near_the_yaw_axis() {
-        let pool = cross_pool(200, 3);
+        let pool = cross_pool(200, 3, validate::CROSS_RHO_M);
         assert!(pool.len() > 2000, "{} rows from 20 moves", pool.len());
         assert!((0..pool.len()).all(|i| !fit::near_end(&pool.row(i).0)));
         let base = data::generate(&GenConfig {
@@ -1621,8 +1697,35 @@ mod tests {
             p > 5.0 * b,
             "within 0.15 m of the axis: pool {p:.3}, base {b:.3}"
         );
-        assert_eq!(pool, cross_pool(200, 3));
-        assert_ne!(pool, cross_pool(200, 4));
+        assert_eq!(pool, cross_pool(200, 3, validate::CROSS_RHO_M));
+        assert_ne!(pool, cross_pool(200, 4, validate::CROSS_RHO_M));
+    }
+
+    /// The axis-start pool is the teacher's first 0.2 s of moves from rest near the yaw axis:
+    /// about 20 rows per move, far from the end of the move, their tips near the axis far more
+    /// often than the paper's rows, and the same rows for a seed.
+    #[test]
+    fn the_axis_start_pool_holds_move_starts_near_the_yaw_axis() {
+        let pool = axis_start_pool(200, 3);
+        // 100 moves of 200 samples, every 10th labelled.
+        assert_eq!(pool.len(), 100 * 20, "rows of 100 moves");
+        assert!((0..pool.len()).all(|i| !fit::near_end(&pool.row(i).0)));
+        let base = data::generate(&GenConfig {
+            samples: 200_000,
+            seed: 3,
+            stride: 25,
+            ..GenConfig::default()
+        });
+        let (p, b) = (
+            axis_share(&pool, validate::AXIS_START_POOL_RHO_M),
+            axis_share(&base, validate::AXIS_START_POOL_RHO_M),
+        );
+        assert!(
+            p > 0.8 && p > 3.0 * b,
+            "within 0.35 m: pool {p:.3}, base {b:.3}"
+        );
+        assert_eq!(pool, axis_start_pool(200, 3));
+        assert_ne!(pool, axis_start_pool(200, 4));
     }
 
     /// A given output normalisation is the model's, verbatim, and sets the ε-tube in Nm: the

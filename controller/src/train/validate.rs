@@ -106,13 +106,25 @@ pub const CROSS_RHO_M: f64 = 0.15;
 /// target and C are drawn as in [`random_moves`], and the draws whose line keeps farther away
 /// are skipped.
 pub fn cross_moves(seed: u64, n: usize, payload: f64, timeout_s: f64) -> Vec<Scenario> {
+    cross_moves_within(seed, n, payload, timeout_s, CROSS_RHO_M)
+}
+
+/// [`cross_moves`] with the line within `rho` m of the yaw axis instead of [`CROSS_RHO_M`] (the
+/// recipe's `--cross-rho`); at [`CROSS_RHO_M`] the same moves as [`cross_moves`].
+pub fn cross_moves_within(
+    seed: u64,
+    n: usize,
+    payload: f64,
+    timeout_s: f64,
+    rho: f64,
+) -> Vec<Scenario> {
     draw_moves_where(
         seed,
         n,
         payload,
         timeout_s,
         |_| true,
-        |s, t| line_rho(s, t) <= CROSS_RHO_M,
+        |s, t| line_rho(s, t) <= rho,
     )
 }
 
@@ -295,6 +307,28 @@ pub fn axis_moves(seed: u64, n: usize, min_dist: f64, timeout_s: f64) -> Vec<Sce
     draw_moves(seed, n, min_dist, 0.0, timeout_s, near_axis)
 }
 
+/// Starts of the axis-start pool ([`teacher_axis_starts`]): within this distance of the yaw
+/// axis, m. R17's frozen misses on its four 1000-move screens: of the 66 moves that stray more
+/// than 10 mm from the line where the teacher does not, 46 pass 5 mm within the first 0.1 s, and
+/// their starts lie 0.10–0.35 m from the axis, where a quarter of the screens' moves start and
+/// two thirds of their misses do (docs/learning.md, session 37).
+pub const AXIS_START_POOL_RHO_M: f64 = 0.35;
+
+/// The teacher's first `window_s` of `n` seeded moves from rest whose start lies within
+/// [`AXIS_START_POOL_RHO_M`] of the yaw axis (any target, C as in [`random_moves`]), every
+/// `stride`-th state labelled (the moves end at `window_s`: their timeout).
+pub fn teacher_axis_starts(seed: u64, n: usize, window_s: f64, stride: usize) -> Dataset {
+    let moves = draw_moves_where(
+        seed,
+        n,
+        0.0,
+        window_s,
+        |s| s.truncate().length() <= AXIS_START_POOL_RHO_M,
+        |_, _| true,
+    );
+    label_visits(&moves, stride, f64::INFINITY, Controller::teacher)
+}
+
 /// What one DAgger round drives.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct DaggerRound {
@@ -306,8 +340,12 @@ pub struct DaggerRound {
     /// Extra long moves from rest near the yaw axis ([`axis_moves`]), no payload, frozen: the
     /// hanging starts where the shipped R8e lost the arm in the hour soak (docs/soak.md).
     pub axis: usize,
-    /// Extra moves whose line passes near the yaw axis ([`cross_moves`]), no payload, frozen.
+    /// Extra moves whose line passes near the yaw axis ([`cross_moves_within`] `cross_rho`), no
+    /// payload, frozen.
     pub cross: usize,
+    /// How near the yaw axis the lines of the `cross` moves pass, m ([`CROSS_RHO_M`] in the
+    /// shipped recipe).
+    pub cross_rho: f64,
     /// Extra moves with a payload drawn from [0, 2] kg, half of them long, driven by the
     /// *adaptive* network (the states it visits while it learns a load are the ones the service
     /// meets in pick-and-place; the labels stay the nominal teacher's).
@@ -362,7 +400,13 @@ pub fn dagger_round(net: &RbfNetwork, seed: u64, r: &DaggerRound) -> Dataset {
     scenarios.extend(long_moves(seed ^ 0x10_4e, r.long, LONG_MOVE_M, 8.0));
     // Drawn from their own stream: no axis moves leaves every other move as it was.
     scenarios.extend(axis_moves(seed ^ 0xa_c15, r.axis, LONG_MOVE_M, 8.0));
-    scenarios.extend(cross_moves(seed ^ 0xc_2055, r.cross, 0.0, 8.0));
+    scenarios.extend(cross_moves_within(
+        seed ^ 0xc_2055,
+        r.cross,
+        0.0,
+        8.0,
+        r.cross_rho,
+    ));
     if r.payload > 0 {
         let half = r.payload / 2;
         let mut loaded = random_moves(seed ^ 0x9a_710a, r.payload - half, 0.0, 8.0);
@@ -442,14 +486,14 @@ fn label_visits(
     out
 }
 
-/// The teacher's own moves across the yaw axis: `n` moves of the cross set ([`cross_moves`],
-/// seeded by `seed`) from rest, driven by the teacher on the nominal arm, every `stride`-th
+/// The teacher's own moves across the yaw axis: `n` moves from rest whose line passes within
+/// `rho` m of it ([`cross_moves_within`], seeded by `seed`; the cross set's at [`CROSS_RHO_M`]), driven by the teacher on the nominal arm, every `stride`-th
 /// state labelled. The random moves of the paper's procedure seldom pass the axis (about 2 % of
 /// their rows have the tip within 0.15 m of it), so the fits see the teacher's path there from
 /// few rows.
-pub fn teacher_cross(seed: u64, n: usize, stride: usize) -> Dataset {
+pub fn teacher_cross(seed: u64, n: usize, stride: usize, rho: f64) -> Dataset {
     label_visits(
-        &cross_moves(seed, n, 0.0, 8.0),
+        &cross_moves_within(seed, n, 0.0, 8.0, rho),
         stride,
         f64::INFINITY,
         Controller::teacher,
@@ -570,6 +614,14 @@ mod tests {
             })
             .count();
         assert!(near > 0 && near < 60, "{near} of 200 near the axis");
+        // The recipe's `--cross-rho`: the cross set's moves at its distance, nearer lines below.
+        assert_eq!(cross_moves_within(3, 40, 0.0, 8.0, CROSS_RHO_M), c);
+        for sc in &cross_moves_within(3, 40, 0.0, 8.0, 0.08) {
+            let s = DVec3::from_array(sc.start);
+            let t = DVec3::from_array(sc.moves[0].target);
+            assert!(workspace::contains(s) && workspace::contains(t));
+            assert!(line_rho(s, t) <= 0.08);
+        }
     }
 
     /// Every move of a compared set runs on its own, yet its figures carry its place in the set
