@@ -1670,6 +1670,17 @@ mod tests {
         assert!(w < 0.5, "whole moves: {w:.3} of rows farther than 0.1 m");
     }
 
+    /// 200k samples of the paper's procedure (seed 3, every 25th): the rows the pools are
+    /// compared with.
+    fn paper_rows() -> Dataset {
+        data::generate(&GenConfig {
+            samples: 200_000,
+            seed: 3,
+            stride: 25,
+            ..GenConfig::default()
+        })
+    }
+
     /// Share of rows whose tip is within `rho` m of the yaw axis.
     fn axis_share(d: &Dataset, rho: f64) -> f64 {
         let n = (0..d.len())
@@ -1685,12 +1696,7 @@ mod tests {
         let pool = cross_pool(200, 3, validate::CROSS_RHO_M);
         assert!(pool.len() > 2000, "{} rows from 20 moves", pool.len());
         assert!((0..pool.len()).all(|i| !fit::near_end(&pool.row(i).0)));
-        let base = data::generate(&GenConfig {
-            samples: 200_000,
-            seed: 3,
-            stride: 25,
-            ..GenConfig::default()
-        });
+        let base = paper_rows();
         let (p, b) = (axis_share(&pool, 0.15), axis_share(&base, 0.15));
         // Measured: 0.247 and 0.020.
         assert!(
@@ -1710,12 +1716,7 @@ mod tests {
         // 100 moves of 200 samples, every 10th labelled.
         assert_eq!(pool.len(), 100 * 20, "rows of 100 moves");
         assert!((0..pool.len()).all(|i| !fit::near_end(&pool.row(i).0)));
-        let base = data::generate(&GenConfig {
-            samples: 200_000,
-            seed: 3,
-            stride: 25,
-            ..GenConfig::default()
-        });
+        let base = paper_rows();
         let (p, b) = (
             axis_share(&pool, validate::AXIS_START_POOL_RHO_M),
             axis_share(&base, validate::AXIS_START_POOL_RHO_M),
