@@ -424,8 +424,9 @@ pub const CROSS_POOL_STRIDE: usize = 10;
 
 /// The cross pool of `k` base-cross rows per fit (`--base-cross`): the moving rows (tip error
 /// at least [`fit::END_RADIUS_M`]) of the teacher's [`cross_pool_moves`] moves across the yaw
-/// axis (their line within `rho` m of it), every [`CROSS_POOL_STRIDE`]th state. Measured at k = 2000: 200 moves, 51 876 of their
-/// 112 282 rows moving (the settle at the end is what the base data are full of already).
+/// axis (their line within `rho` m of it), every [`CROSS_POOL_STRIDE`]th state. Measured at
+/// k = 2000: 200 moves, 51 876 of their 112 282 rows moving (the settle at the end is what the
+/// base data are full of already).
 pub fn cross_pool(k: usize, seed: u64, rho: f64) -> Dataset {
     let all = validate::teacher_cross(
         seed.wrapping_add(6000),
