@@ -3,8 +3,8 @@
 //! the start pool of `--starts`, the per-row tubes of `--epsilon-end` and the fixed output
 //! normalisation of `--output-scale base`, the per-joint tubes of `--epsilon-nm`, the DAgger
 //! moves' EBP rate of `--dagger-eta`, the axis moves of `--dagger-axis`, the release moves of
-//! `--dagger-release`, the teacher's cross rows of `--base-cross`, the nearer cross moves of `--cross-rho`
-//! and the teacher's starts near the yaw axis of `--axis-starts`.
+//! `--dagger-release`, the teacher's cross rows of `--base-cross`, the nearer cross moves of
+//! `--cross-rho` and the teacher's starts near the yaw axis of `--axis-starts`.
 
 #[path = "faults_common.rs"]
 mod common;

@@ -440,12 +440,23 @@ pub fn cross_pool(k: usize, seed: u64, rho: f64) -> Dataset {
     all.select(&moving)
 }
 
+/// Moves of the axis-start pool that `k` axis-start rows per fit are drawn from: one for every
+/// two rows (each gives 20, so the pool holds ten rows for each row a fit draws).
+pub fn axis_start_pool_moves(k: usize) -> usize {
+    k.div_ceil(2)
+}
+
 /// The axis-start pool of `k` rows per fit (`--axis-starts`): the teacher's first
-/// [`START_WINDOW_S`] of `k / 2` moves from rest near the yaw axis
-/// ([`validate::teacher_axis_starts`], every 10th state: about 20 rows per move, ten for each
-/// row a fit draws), by the recipe's seed + 8000.
+/// [`START_WINDOW_S`] of [`axis_start_pool_moves`] moves from rest near the yaw axis
+/// ([`validate::teacher_axis_starts`], every 10th state: 20 rows per move), by the recipe's
+/// seed + 8000.
 pub fn axis_start_pool(k: usize, seed: u64) -> Dataset {
-    validate::teacher_axis_starts(seed.wrapping_add(8000), k.div_ceil(2), START_WINDOW_S, 10)
+    validate::teacher_axis_starts(
+        seed.wrapping_add(8000),
+        axis_start_pool_moves(k),
+        START_WINDOW_S,
+        10,
+    )
 }
 
 /// The selection moves of `--keep-best k --keep-best-cross x`: `k` seeded moves from rest drawn
@@ -929,7 +940,7 @@ pub fn run_recipe(
         eprintln!(
             "axis-start pool: {} rows from the teacher's first {START_WINDOW_S} s of {} moves from rest near the yaw axis",
             p.len(),
-            axis_starts.div_ceil(2)
+            axis_start_pool_moves(axis_starts)
         );
         p
     } else {
@@ -1061,10 +1072,9 @@ pub fn run_recipe(
             },
         );
         agg.extend(&extra);
-        let keep = rc.fit.train_size / 3;
         let mut train = base.select(&fit::pick(
             base.len(),
-            keep - pooled,
+            third - pooled,
             rc.fit.seed + round as u64,
         ));
         train.extend(&start_rows(rc.fit.seed + 901 + round as u64));
@@ -1072,7 +1082,7 @@ pub fn run_recipe(
         train.extend(&axis_rows(rc.fit.seed + 921 + round as u64));
         let new = agg.select(&fit::pick_spread(
             &agg,
-            rc.fit.train_size - keep,
+            rc.fit.train_size - third,
             rc.fit.seed + 77 + round as u64,
             rc.dagger_spread,
             rc.dagger_end_share,

@@ -309,9 +309,9 @@ pub fn axis_moves(seed: u64, n: usize, min_dist: f64, timeout_s: f64) -> Vec<Sce
 
 /// Starts of the axis-start pool ([`teacher_axis_starts`]): within this distance of the yaw
 /// axis, m. R17's frozen misses on its four 1000-move screens: of the 66 moves that stray more
-/// than 10 mm from the line where the teacher does not, 46 pass 5 mm within the first 0.1 s, and
-/// their starts lie 0.10–0.35 m from the axis, where a quarter of the screens' moves start and
-/// two thirds of their misses do (docs/learning.md, session 37).
+/// than 10 mm from the line where the teacher does not, 46 pass 5 mm within the first 0.1 s, 44
+/// of them from a start 0.10–0.35 m from the axis, where a quarter of the screens' moves start
+/// and two thirds of their misses do (docs/learning.md, session 37).
 pub const AXIS_START_POOL_RHO_M: f64 = 0.35;
 
 /// The teacher's first `window_s` of `n` seeded moves from rest whose start lies within
@@ -487,8 +487,8 @@ fn label_visits(
 }
 
 /// The teacher's own moves across the yaw axis: `n` moves from rest whose line passes within
-/// `rho` m of it ([`cross_moves_within`], seeded by `seed`; the cross set's at [`CROSS_RHO_M`]), driven by the teacher on the nominal arm, every `stride`-th
-/// state labelled. The random moves of the paper's procedure seldom pass the axis (about 2 % of
+/// `rho` m of it ([`cross_moves_within`], seeded by `seed`; the cross set's at [`CROSS_RHO_M`]),
+/// driven by the teacher on the nominal arm, every `stride`-th state labelled. The random moves of the paper's procedure seldom pass the axis (about 2 % of
 /// their rows have the tip within 0.15 m of it), so the fits see the teacher's path there from
 /// few rows.
 pub fn teacher_cross(seed: u64, n: usize, stride: usize, rho: f64) -> Dataset {
