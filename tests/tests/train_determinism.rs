@@ -51,6 +51,13 @@ fn train_small(
             "3",
         ])
         .args(extra)
+        // The default recipe's 1000 axis-start rows would take the whole base third of these
+        // 600-row fits (200 rows) and leave no room for its cross rows: 60 of them leave 140.
+        .args(if extra.contains(&"--axis-starts") {
+            &[][..]
+        } else {
+            &["--axis-starts", "60"][..]
+        })
         // The default recipe keeps the best fit on 1300 selection moves per fit; these small
         // runs keep their last fit unless a test asks for the selection itself.
         .args(if extra.contains(&"--keep-best") {
@@ -106,8 +113,9 @@ fn train_is_bit_for_bit_repeatable_across_thread_counts() {
         // The recipe's moves across the yaw axis (its DAgger cross moves and its cross pool)
         // drawn with their line nearer the axis.
         ("--cross-rho", "0.08"),
-        // Rows from the teacher's first 0.2 s of moves from rest near the yaw axis.
-        ("--axis-starts", "60"),
+        // Fewer rows from the teacher's first 0.2 s of moves from rest near the yaw axis
+        // than these runs' 60 (the shipped recipe: 1000).
+        ("--axis-starts", "20"),
     ] {
         let one = run("1", "one.safetensors", &[flag, value]);
         let two = run("2", "two.safetensors", &[flag, value]);

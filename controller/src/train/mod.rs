@@ -234,7 +234,8 @@ pub struct Overrides {
     #[arg(long)]
     pub base_cross: Option<usize>,
     /// Train rows per fit drawn from the teacher's first 0.2 s of moves from rest that start
-    /// within 0.35 m of the yaw axis (any target), in place of as many base rows (0 = none).
+    /// within 0.35 m of the yaw axis (any target), in place of as many base rows (0 = none;
+    /// the shipped recipe: 1000).
     #[arg(long)]
     pub axis_starts: Option<usize>,
     /// How near the yaw axis (m) the lines of the recipe's moves across it pass: the DAgger
@@ -568,7 +569,7 @@ pub fn recipe(r: Recipe, seed: u64) -> RecipeConfig {
         // the 4300 moves of the screens and the two sets (R15: 12), 117 misses of the
         // per-move goals on the screens (R15: 119); its rounds 3 and 4 met more goals (105,
         // 112 misses) but lost 10 and 12 arms (docs/learning.md).
-        // R17 (shipped) puts 8000 such rows in every fit's base part (of a refit's 10 000,
+        // R17 puts 8000 such rows in every fit's base part (of a refit's 10 000,
         // of the base fit's 30 000) and keeps round 2: 87 misses of the per-move goals
         // on the screens (R16: 117), 6 moves above 1 mm (R16: 29), 3 arms lost frozen in the
         // 4300 moves (R16: none; two of them on moves where the teacher itself peaks at 17.8
@@ -578,7 +579,16 @@ pub fn recipe(r: Recipe, seed: u64) -> RecipeConfig {
         // best fit on 1000 + 300 selection moves of its own (`keep_best`, seed 7001, which no
         // documented screen uses) instead of stopping where the screens said: on R16's run
         // and on R17's it keeps round 2 (R17's: 2 arms lost of 1300 against round 3's 11),
-        // so the shipped network is R17's, tensor for tensor, and only the metadata differs.
+        // so the network of that recipe is R17's, tensor for tensor, and only the metadata
+        // differs. R18 (shipped, session 38) puts 1000 rows of the teacher's first 0.2 s of
+        // moves from rest near the yaw axis in every fit's base part (`axis_starts`, in place
+        // of 1000 of the paper's rows; [`axis_start_pool`]), where two thirds of R17's misses
+        // started, and runs four rounds; its selection keeps round 4 (1 arm lost of 1300,
+        // 1250 meeting every goal; round 5 of a five-round run lost 4). On the four 1000-move
+        // screens 3941 moves meet every goal (R17: 3913), 35 paths leave the line by more than
+        // 10 mm (R17: 71), 2 arms are lost, both on moves where the teacher itself peaks at
+        // 17.8 and 20.0 rad/s (R17: 2), and 17 moves overshoot by 0.5–1.0 mm (R17: 7)
+        // (docs/learning.md).
         Recipe::Default => RecipeConfig {
             generation: GenConfig {
                 samples: 1_000_000,
@@ -600,7 +610,7 @@ pub fn recipe(r: Recipe, seed: u64) -> RecipeConfig {
                 cache_mb: full_kernel_mib(DEFAULT_TRAIN_SIZE),
                 ..FitConfig::default()
             },
-            dagger_rounds: 3,
+            dagger_rounds: 4,
             dagger_moves: 600,
             dagger_stride: 20,
             dagger_long: 200,
@@ -617,7 +627,7 @@ pub fn recipe(r: Recipe, seed: u64) -> RecipeConfig {
             starts: 0,
             base_cross: 8000,
             cross_rho: validate::CROSS_RHO_M,
-            axis_starts: 0,
+            axis_starts: 1000,
             keep_best: 1000,
             keep_best_cross: 300,
             output_scale: OutputScale::Train,
