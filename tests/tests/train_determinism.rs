@@ -53,18 +53,18 @@ fn train_small(
         .args(extra)
         // The default recipe's 1000 axis-start rows would take the whole base third of these
         // 600-row fits (200 rows) and leave no room for its cross rows: 60 of them leave 140.
-        .args(if extra.contains(&"--axis-starts") {
-            &[][..]
-        } else {
-            &["--axis-starts", "60"][..]
-        })
+        .args(unless_given(
+            extra,
+            "--axis-starts",
+            &["--axis-starts", "60"],
+        ))
         // The default recipe keeps the best fit on 1300 selection moves per fit; these small
         // runs keep their last fit unless a test asks for the selection itself.
-        .args(if extra.contains(&"--keep-best") {
-            &[][..]
-        } else {
-            &["--keep-best", "0", "--keep-best-cross", "0"][..]
-        })
+        .args(unless_given(
+            extra,
+            "--keep-best",
+            &["--keep-best", "0", "--keep-best-cross", "0"],
+        ))
         .arg("--out")
         .arg(out)
         .output()
@@ -75,6 +75,11 @@ fn train_small(
         String::from_utf8_lossy(&st.stderr)
     );
     std::fs::read(out).unwrap()
+}
+
+/// `defaults`, unless the test's own flags already give `flag`.
+fn unless_given<'a>(extra: &[&str], flag: &str, defaults: &'a [&'a str]) -> &'a [&'a str] {
+    if extra.contains(&flag) { &[] } else { defaults }
 }
 
 #[test]
