@@ -47,6 +47,10 @@ fn train_small(
             // time; two keep that path in the check.
             "--dagger-payload",
             "2",
+            // The same for the recipe's 200 moves across the yaw axis per round: 20 keep the
+            // path (and `--cross-rho`'s effect on it) at about half a run's time.
+            "--dagger-cross",
+            "20",
             "--seed",
             "3",
         ])
