@@ -12,7 +12,7 @@ use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_m
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use reach_shared::control::AdaptConfig;
-use reach_shared::rbf::{self, DIM, EbpRates, OUT, RbfNetwork, RbfParams};
+use reach_shared::rbf::{self, DIM, EbpRates, OUT, Precision, RbfNetwork, RbfParams};
 
 const SIZES: [usize; 3] = [1000, 5000, 10_000];
 
@@ -153,6 +153,17 @@ fn shipped(c: &mut Criterion) {
         &n,
         |b, _| b.iter(|| black_box(net.ebp_step(black_box(next(&xs, &mut k)), &Y, &uncapped))),
     );
+    // The same forward pass and service step in f32 (`--precision f32`), same model, same run.
+    let mut net32 = model.network();
+    net32.set_precision(Precision::F32);
+    g.throughput(Throughput::Elements(net32.forward_flops()));
+    g.bench_with_input(BenchmarkId::new("forward_f32", n), &n, |b, _| {
+        b.iter(|| black_box(net32.forward_normalised(black_box(next(&xs, &mut k)))))
+    });
+    g.throughput(Throughput::Elements(net32.ebp_weights_flops()));
+    g.bench_with_input(BenchmarkId::new("ebp_weights_only_f32", n), &n, |b, _| {
+        b.iter(|| black_box(net32.ebp_step(black_box(next(&xs, &mut k)), &Y, &rates)))
+    });
     g.finish();
 }
 

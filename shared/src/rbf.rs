@@ -156,32 +156,64 @@ fn exp_neg_plain(x: f64) -> f64 {
     p * f64::from_bits(bits)
 }
 
+/// `pub fn $name(args) -> ret` that runs the `#[inline(always)]` kernel `$inner(args)` compiled
+/// for AVX-512F, for AVX2+FMA or portable, chosen per call by the cached CPU feature test; the
+/// kernels' lanes do the same exactly rounded operations whatever the vector width, so every
+/// variant gives the same bits.
+macro_rules! isa_dispatch {
+    ($(#[$m:meta])* pub fn $name:ident => $inner:ident ( $($a:ident : $t:ty),* ) -> $ret:ty) => {
+        $(#[$m])*
+        pub fn $name($($a: $t),*) -> $ret {
+            #[cfg(all(feature = "std", target_arch = "x86_64"))]
+            {
+                #[target_feature(enable = "avx512f")]
+                fn avx512($($a: $t),*) -> $ret {
+                    $inner($($a),*)
+                }
+                #[target_feature(enable = "avx2,fma")]
+                fn avx2($($a: $t),*) -> $ret {
+                    $inner($($a),*)
+                }
+                if std::is_x86_feature_detected!("avx512f") {
+                    // SAFETY: the CPU supports AVX-512F (checked just above).
+                    return unsafe { avx512($($a),*) };
+                }
+                if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+                    // SAFETY: the CPU supports AVX2 and FMA (checked just above).
+                    return unsafe { avx2($($a),*) };
+                }
+            }
+            $inner($($a),*)
+        }
+    };
+}
+
+/// Pairwise sum of a kernel's `N` partial sums (`N` a power of two), in a fixed order.
+#[inline(always)]
+fn tree<const N: usize>(a: &[f64; N]) -> f64 {
+    let mut v = *a;
+    let mut w = N;
+    while w > 1 {
+        w /= 2;
+        for i in 0..w {
+            v[i] = v[2 * i] + v[2 * i + 1];
+        }
+    }
+    v[0]
+}
+
 /// The fused kernels: blocks of [`LANES`] centers, distance + exp + output in one pass, written
 /// as fixed-width lane loops the compiler vectorises, compiled once per instruction set
 /// (AVX-512, AVX2+FMA, portable) and chosen at run time. Every lane does the same exactly-rounded
 /// operations in the same order and the reductions always run over [`LANES`] partial sums in a
 /// fixed tree, so all variants give the same bits.
 mod kernel {
-    use super::{DIM, OUT, exp_neg, fma};
+    use super::{DIM, OUT, exp_neg, fma, tree};
 
     /// Centers per block (and partial sums per reduction).
     pub const LANES: usize = 8;
 
-    /// Pairwise sum of the partial sums, in a fixed order.
-    #[inline(always)]
-    fn tree(a: &[f64; LANES]) -> f64 {
-        let mut v = *a;
-        let mut w = LANES;
-        while w > 1 {
-            w /= 2;
-            for i in 0..w {
-                v[i] = v[2 * i] + v[2 * i + 1];
-            }
-        }
-        v[0]
-    }
-
-    const _: () = assert!(DIM.is_multiple_of(2));
+    const _: () = assert!(DIM.is_multiple_of(2) && LANES.is_power_of_two());
 
     /// Centers i0 .. i0+W of the forward pass; partial sums into lanes lane0 .. lane0+W.
     #[inline(always)]
@@ -360,62 +392,6 @@ mod kernel {
         tree(&gg)
     }
 
-    /// Instruction-set variants, chosen once per call by the cached CPU feature test.
-    #[cfg(all(feature = "std", target_arch = "x86_64"))]
-    mod x86 {
-        use super::*;
-
-        #[target_feature(enable = "avx512f")]
-        pub fn forward_avx512(
-            n: usize,
-            c: &[f64],
-            w: &[f64],
-            g: f64,
-            xn: &[f64; DIM],
-            dist: &mut [f64],
-            phi: &mut [f64],
-        ) -> [f64; OUT] {
-            forward(n, c, w, g, xn, dist, phi)
-        }
-
-        #[target_feature(enable = "avx2,fma")]
-        pub fn forward_avx2(
-            n: usize,
-            c: &[f64],
-            w: &[f64],
-            g: f64,
-            xn: &[f64; DIM],
-            dist: &mut [f64],
-            phi: &mut [f64],
-        ) -> [f64; OUT] {
-            forward(n, c, w, g, xn, dist, phi)
-        }
-
-        #[target_feature(enable = "avx512f")]
-        pub fn update_avx512(
-            n: usize,
-            c: &mut [f64],
-            w: &mut [f64],
-            dist: &[f64],
-            phi: &[f64],
-            st: &Step,
-        ) -> f64 {
-            update(n, c, w, dist, phi, st)
-        }
-
-        #[target_feature(enable = "avx2,fma")]
-        pub fn update_avx2(
-            n: usize,
-            c: &mut [f64],
-            w: &mut [f64],
-            dist: &[f64],
-            phi: &[f64],
-            st: &Step,
-        ) -> f64 {
-            update(n, c, w, dist, phi, st)
-        }
-    }
-
     /// Which variant runs on this machine: "avx512", "avx2+fma" or "portable".
     pub fn variant() -> &'static str {
         #[cfg(all(feature = "std", target_arch = "x86_64"))]
@@ -430,49 +406,161 @@ mod kernel {
         "portable"
     }
 
-    pub fn forward_dispatch(
-        n: usize,
-        c: &[f64],
-        w: &[f64],
-        g: f64,
-        xn: &[f64; DIM],
-        dist: &mut [f64],
-        phi: &mut [f64],
-    ) -> [f64; OUT] {
-        #[cfg(all(feature = "std", target_arch = "x86_64"))]
-        {
-            if std::is_x86_feature_detected!("avx512f") {
-                // SAFETY: the CPU supports AVX-512F (checked just above).
-                return unsafe { x86::forward_avx512(n, c, w, g, xn, dist, phi) };
-            }
-            if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
-                // SAFETY: the CPU supports AVX2 and FMA (checked just above).
-                return unsafe { x86::forward_avx2(n, c, w, g, xn, dist, phi) };
-            }
-        }
-        forward(n, c, w, g, xn, dist, phi)
+    isa_dispatch! {
+        /// [`forward`] compiled for this CPU (see [`isa_dispatch`]).
+        pub fn forward_dispatch => forward(
+            n: usize,
+            c: &[f64],
+            w: &[f64],
+            g: f64,
+            xn: &[f64; DIM],
+            dist: &mut [f64],
+            phi: &mut [f64]
+        ) -> [f64; OUT]
     }
 
-    pub fn update_dispatch(
-        n: usize,
-        c: &mut [f64],
-        w: &mut [f64],
-        dist: &[f64],
-        phi: &[f64],
-        st: &Step,
-    ) -> f64 {
-        #[cfg(all(feature = "std", target_arch = "x86_64"))]
+    isa_dispatch! {
+        /// [`update`] compiled for this CPU (see [`isa_dispatch`]).
+        pub fn update_dispatch => update(
+            n: usize,
+            c: &mut [f64],
+            w: &mut [f64],
+            dist: &[f64],
+            phi: &[f64],
+            st: &Step
+        ) -> f64
+    }
+}
+
+/// The f32 kernel of [`Precision::F32`]: the same fused pass as [`kernel`] with the distance and
+/// the exp in single precision, twice the lanes per vector register and a degree-7 exp, against
+/// f64 weights and f64 output sums (the weights are SVR dual coefficients of both signs, large
+/// against the output they sum to, so the sums stay in f64). Blocks of [`LANES`] = 16 centers
+/// (one AVX-512 register, two AVX2 ones), every lane the same exactly rounded operations, the
+/// reductions in a fixed tree: the same bits on every variant, as for the f64 kernel. Written by
+/// hand for the reason [`exp_neg`] is.
+mod kernel32 {
+    use super::{DIM, OUT, fma, tree};
+
+    /// Centers per block (and partial sums per reduction).
+    pub const LANES: usize = 16;
+    const _: () = assert!(LANES.is_power_of_two());
+
+    #[inline(always)]
+    fn fmaf(a: f32, b: f32, c: f32) -> f32 {
+        #[cfg(feature = "std")]
         {
-            if std::is_x86_feature_detected!("avx512f") {
-                // SAFETY: the CPU supports AVX-512F (checked just above).
-                return unsafe { x86::update_avx512(n, c, w, dist, phi, st) };
-            }
-            if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
-                // SAFETY: the CPU supports AVX2 and FMA (checked just above).
-                return unsafe { x86::update_avx2(n, c, w, dist, phi, st) };
+            a.mul_add(b, c)
+        }
+        #[cfg(not(feature = "std"))]
+        {
+            libm::fmaf(a, b, c)
+        }
+    }
+
+    /// exp(x) for x ≤ 0 in f32: x = k ln 2 + r (Cody–Waite, |r| ≤ ln2/2), a degree-7 Taylor
+    /// polynomial for e^r (truncation below 1e-8 relative) and 2^k from the exponent bits, as in
+    /// [`super::exp_neg`]. Arguments below −87 return exp(−87) ≈ 1.6e-38 (the smallest normal
+    /// f32 is 1.2e-38).
+    #[inline(always)]
+    pub fn exp_neg_f32(x: f32) -> f32 {
+        const LOG2E: f32 = core::f32::consts::LOG2_E;
+        const LN2_HI: f32 = 0.693_359_4;
+        const LN2_LO: f32 = -2.121_944_4e-4;
+        // 1.5 · 2^23: adding it rounds to the nearest integer in the low mantissa bits.
+        const SHIFTER: f32 = 12_582_912.0;
+        let x = x.clamp(-87.0, 0.0);
+        let t = fmaf(x, LOG2E, SHIFTER);
+        let kf = t - SHIFTER;
+        let k = t.to_bits().wrapping_sub(SHIFTER.to_bits());
+        let r = fmaf(-kf, LN2_HI, x);
+        let r = fmaf(-kf, LN2_LO, r);
+        let mut p = 1.0 / 5_040.0;
+        p = fmaf(p, r, 1.0 / 720.0);
+        p = fmaf(p, r, 1.0 / 120.0);
+        p = fmaf(p, r, 1.0 / 24.0);
+        p = fmaf(p, r, 1.0 / 6.0);
+        p = fmaf(p, r, 0.5);
+        p = fmaf(p, r, 1.0);
+        p = fmaf(p, r, 1.0);
+        let scale = f32::from_bits(k.wrapping_add(127) << 23);
+        p * scale
+    }
+
+    /// Centers i0 .. i0+W; partial sums into lanes lane0 .. lane0+W. Writes φ (as f64) only:
+    /// the squared distances serve the full EBP update, which runs on the f64 kernel.
+    #[inline(always)]
+    #[allow(clippy::needless_range_loop, clippy::too_many_arguments)]
+    fn block<const W: usize>(
+        i0: usize,
+        lane0: usize,
+        n: usize,
+        centers: &[f32],
+        weights: &[f64],
+        gamma: f32,
+        xn: &[f32; DIM],
+        phi: &mut [f64],
+        acc: &mut [[f64; LANES]; OUT],
+    ) {
+        let (mut a, mut b) = ([0.0f32; W], [0.0f32; W]);
+        for d in (0..DIM).step_by(2) {
+            let ce = &centers[d * n + i0..d * n + i0 + W];
+            let co = &centers[(d + 1) * n + i0..(d + 1) * n + i0 + W];
+            for l in 0..W {
+                let u = xn[d] - ce[l];
+                a[l] = fmaf(u, u, a[l]);
+                let v = xn[d + 1] - co[l];
+                b[l] = fmaf(v, v, b[l]);
             }
         }
-        update(n, c, w, dist, phi, st)
+        let mut p = [0.0f64; W];
+        for l in 0..W {
+            p[l] = f64::from(exp_neg_f32(-gamma * (a[l] + b[l])));
+        }
+        phi[i0..i0 + W].copy_from_slice(&p);
+        for o in 0..OUT {
+            let w = &weights[o * n + i0..o * n + i0 + W];
+            for l in 0..W {
+                acc[o][lane0 + l] = fma(w[l], p[l], acc[o][lane0 + l]);
+            }
+        }
+    }
+
+    /// f(x) − b on normalised `xn` with f32 `centers` (`[DIM][n]`) and f64 `weights`
+    /// (`[OUT][n]`); fills `phi`.
+    #[inline(always)]
+    pub fn forward(
+        n: usize,
+        centers: &[f32],
+        weights: &[f64],
+        gamma: f32,
+        xn: &[f32; DIM],
+        phi: &mut [f64],
+    ) -> [f64; OUT] {
+        let centers = &centers[..DIM * n];
+        let weights = &weights[..OUT * n];
+        let phi = &mut phi[..n];
+        let mut acc = [[0.0f64; LANES]; OUT];
+        let full = n / LANES * LANES;
+        for i0 in (0..full).step_by(LANES) {
+            block::<LANES>(i0, 0, n, centers, weights, gamma, xn, phi, &mut acc);
+        }
+        for i in full..n {
+            block::<1>(i, i - full, n, centers, weights, gamma, xn, phi, &mut acc);
+        }
+        core::array::from_fn(|o| tree(&acc[o]))
+    }
+
+    isa_dispatch! {
+        /// [`forward`] compiled for this CPU (see [`isa_dispatch`]).
+        pub fn forward_dispatch => forward(
+            n: usize,
+            c: &[f32],
+            w: &[f64],
+            g: f32,
+            xn: &[f32; DIM],
+            phi: &mut [f64]
+        ) -> [f64; OUT]
     }
 }
 
@@ -522,6 +610,38 @@ impl EbpRates {
     }
 }
 
+/// The arithmetic of the forward pass ([`RbfNetwork::set_precision`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Precision {
+    /// f64 throughout: the default, and the arithmetic of every documented figure.
+    #[default]
+    F64,
+    /// Distances and exp in f32 (module `kernel32`) against the f64 weights and f64 output
+    /// sums: cheaper on CPUs with narrow vectors (docs/bench.md); each output within about 1e-6
+    /// of Σᵢ |wᵢ| φᵢ of F64's (the shipped model's torques within 6.6e-3 Nm along Fig. 3's moves,
+    /// `tests/tests/precision.rs`). The centers are mirrored in f32; an EBP step that moves
+    /// centers or γ runs the f64 kernel and refreshes the mirror.
+    F32,
+}
+
+impl Precision {
+    /// Every precision, in the order the CLI and the errors list them.
+    pub const ALL: [Precision; 2] = [Precision::F64, Precision::F32];
+
+    /// The CLI and JSON name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Precision::F64 => "f64",
+            Precision::F32 => "f32",
+        }
+    }
+
+    /// Parses the CLI name.
+    pub fn from_name(s: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|p| p.name() == s)
+    }
+}
+
 /// An EBP step that was not applied, and why.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum EbpError {
@@ -548,6 +668,10 @@ pub struct RbfNetwork {
     /// Scratch: squared distances and kernel values of the last forward pass.
     dist: Vec<f64>,
     phi: Vec<f64>,
+    /// The arithmetic of the forward pass.
+    precision: Precision,
+    /// [`Precision::F32`]: the centers in f32, `centers32[d * n + i]` (empty under F64).
+    centers32: Vec<f32>,
 }
 
 /// Everything needed to build a network, in the model file's row-major layout.
@@ -596,6 +720,33 @@ impl RbfNetwork {
             frame: p.frame,
             dist: vec![0.0; n],
             phi: vec![0.0; n],
+            precision: Precision::F64,
+            centers32: Vec::new(),
+        }
+    }
+
+    /// Chooses the arithmetic of the forward pass (and so of `predict` and `ebp_step`). Call it
+    /// at setup: F32 allocates the f32 mirror of the centers here, F64 frees it.
+    pub fn set_precision(&mut self, p: Precision) {
+        self.precision = p;
+        match p {
+            Precision::F64 => self.centers32 = Vec::new(),
+            Precision::F32 => {
+                self.centers32 = vec![0.0; self.centers.len()];
+                self.refresh_centers32();
+            }
+        }
+    }
+
+    /// The arithmetic of the forward pass.
+    pub fn precision(&self) -> Precision {
+        self.precision
+    }
+
+    /// Rounds the centers into their f32 mirror (allocation-free; a no-op under F64).
+    fn refresh_centers32(&mut self) {
+        for (c32, &c) in self.centers32.iter_mut().zip(&self.centers) {
+            *c32 = c as f32;
         }
     }
 
@@ -642,6 +793,7 @@ impl RbfNetwork {
         self.weights.copy_from_slice(&other.weights);
         self.bias = other.bias;
         self.gamma = other.gamma;
+        self.refresh_centers32();
     }
 
     /// x (SPEC §3, world frame) turned into the network's [`InputFrame`] and normalised.
@@ -677,6 +829,14 @@ impl RbfNetwork {
     /// One fused pass over the centers in blocks (see `kernel`), vectorised for the CPU it runs
     /// on; the same bits on every CPU.
     pub fn forward_normalised(&mut self, xn: &[f64; DIM]) -> [f64; OUT] {
+        if self.precision == Precision::F32 {
+            return self.forward_f32(xn);
+        }
+        self.forward_f64(xn)
+    }
+
+    /// [`RbfNetwork::forward_normalised`] in f64 (fills `dist` and `phi`).
+    fn forward_f64(&mut self, xn: &[f64; DIM]) -> [f64; OUT] {
         let f = kernel::forward_dispatch(
             self.n,
             &self.centers,
@@ -684,6 +844,20 @@ impl RbfNetwork {
             self.gamma,
             xn,
             &mut self.dist,
+            &mut self.phi,
+        );
+        core::array::from_fn(|o| self.bias[o] + f[o])
+    }
+
+    /// [`RbfNetwork::forward_normalised`] in f32 on the mirror (fills `phi` only).
+    fn forward_f32(&mut self, xn: &[f64; DIM]) -> [f64; OUT] {
+        let x32 = xn.map(|v| v as f32);
+        let f = kernel32::forward_dispatch(
+            self.n,
+            &self.centers32,
+            &self.weights,
+            self.gamma as f32,
+            &x32,
             &mut self.phi,
         );
         core::array::from_fn(|o| self.bias[o] + f[o])
@@ -811,7 +985,13 @@ impl RbfNetwork {
         rates: &EbpRates,
     ) -> Result<[f64; OUT], EbpError> {
         let xn = self.normalise_input(x);
-        let f = self.forward_normalised(&xn);
+        let weights_only = rates.centers == 0.0 && rates.gamma == 0.0;
+        // The full update needs the squared distances, which only the f64 kernel leaves.
+        let f = if weights_only {
+            self.forward_normalised(&xn)
+        } else {
+            self.forward_f64(&xn)
+        };
         let (e_raw, e) = self.ebp_error(&xn, y, &f, rates)?;
         let lim = rates.max_step;
         let g = self.gamma;
@@ -829,10 +1009,13 @@ impl RbfNetwork {
                 wc: rates.centers * 2.0 * g,
                 we,
                 lim,
-                weights_only: rates.centers == 0.0 && rates.gamma == 0.0,
+                weights_only,
             },
         );
         self.ebp_bias_gamma(&e, gamma_grad, rates);
+        if !weights_only {
+            self.refresh_centers32();
+        }
         Ok(e_raw)
     }
 
@@ -1048,6 +1231,96 @@ mod tests {
             b.ebp_step(&x, &[0.1, 0.2, 0.3], &rates).unwrap();
         }
         assert_eq!(a.params(), b.params());
+    }
+
+    #[test]
+    fn exp_neg_f32_is_accurate() {
+        assert_eq!(kernel32::exp_neg_f32(0.0), 1.0);
+        let mut x = 0.0f32;
+        while x > -87.0 {
+            let (a, b) = (f64::from(kernel32::exp_neg_f32(x)), libm::exp(f64::from(x)));
+            assert!(((a - b) / b).abs() < 3e-7, "x {x}: {a} vs {b}");
+            x -= 0.0137;
+        }
+        let tiny = kernel32::exp_neg_f32(-1e6);
+        assert!((0.0..2e-38).contains(&tiny), "{tiny}");
+    }
+
+    #[test]
+    fn f32_forward_is_close_to_f64_and_the_same_bits_on_every_variant() {
+        for n in [0usize, 1, 15, 16, 17, 1003] {
+            let (mut a, mut b) = (net(n, 9), net(n, 9));
+            b.set_precision(Precision::F32);
+            assert_eq!(b.precision(), Precision::F32);
+            for k in 0..20 {
+                let x: [f64; DIM] = core::array::from_fn(|d| ((k * 5 + d) as f64 * 0.29).sin());
+                let (fa, fb) = (a.forward_normalised(&x), b.forward_normalised(&x));
+                // The scale of the sum: Σ|w_i| φ_i, what a relative error of φ is relative to.
+                let s: [f64; OUT] = core::array::from_fn(|o| {
+                    (0..n).map(|i| a.weights[o * n + i].abs() * a.phi[i]).sum()
+                });
+                for o in 0..OUT {
+                    assert!(
+                        (fa[o] - fb[o]).abs() <= 1e-6 * (s[o] + 1e-3),
+                        "n {n} k {k} o {o}: f64 {} f32 {} (Σ|w|φ {})",
+                        fa[o],
+                        fb[o],
+                        s[o]
+                    );
+                }
+                // The portable kernel against whatever the dispatch picked, to the bit.
+                let mut phi = vec![0.0; n];
+                let x32 = x.map(|v| v as f32);
+                let fp =
+                    kernel32::forward(n, &b.centers32, &b.weights, b.gamma as f32, &x32, &mut phi);
+                for o in 0..OUT {
+                    assert_eq!(fb[o].to_bits(), (b.bias[o] + fp[o]).to_bits());
+                }
+                assert_eq!(b.phi[..n], phi[..]);
+            }
+        }
+    }
+
+    #[test]
+    fn f32_ebp_steps_track_f64_and_full_steps_keep_the_mirror() {
+        let n = 1003;
+        // Weights only (the service's step): the f32 forward pass, close to F64's.
+        let (mut a, mut b) = (net(n, 4), net(n, 4));
+        b.set_precision(Precision::F32);
+        let mut rates = EbpRates::uniform(1e-3);
+        (rates.centers, rates.gamma) = (0.0, 0.0);
+        for k in 0..20 {
+            let x: [f64; DIM] = core::array::from_fn(|d| ((k * 3 + d) as f64 * 0.41).cos());
+            let y = [0.3, -0.1, 0.2];
+            let (ea, eb) = (
+                a.ebp_step(&x, &y, &rates).unwrap(),
+                b.ebp_step(&x, &y, &rates).unwrap(),
+            );
+            for o in 0..OUT {
+                assert!((ea[o] - eb[o]).abs() <= 1e-5, "step {k}: {ea:?} {eb:?}");
+            }
+        }
+        assert_eq!(a.params().centers, b.params().centers);
+        // Full steps (centers and γ move) run the f64 kernel: the same bits as F64, and the
+        // mirror follows the moved centers.
+        let (mut a, mut b) = (net(n, 4), net(n, 4));
+        b.set_precision(Precision::F32);
+        let rates = EbpRates::uniform(1e-3);
+        for k in 0..5 {
+            let x: [f64; DIM] = core::array::from_fn(|d| ((k * 3 + d) as f64 * 0.41).cos());
+            a.ebp_step(&x, &[0.3, -0.1, 0.2], &rates).unwrap();
+            b.ebp_step(&x, &[0.3, -0.1, 0.2], &rates).unwrap();
+        }
+        assert_eq!(a.params(), b.params());
+        assert_ne!(a.params().centers, net(n, 4).params().centers);
+        let rounded: Vec<f32> = b.centers.iter().map(|&c| c as f32).collect();
+        assert_eq!(b.centers32, rounded);
+        // The reset to the trained model refreshes the mirror too.
+        b.copy_from(&net(n, 4));
+        let rounded: Vec<f32> = b.centers.iter().map(|&c| c as f32).collect();
+        assert_eq!(b.centers32, rounded);
+        b.set_precision(Precision::F64);
+        assert!(b.centers32.is_empty());
     }
 
     #[test]

@@ -17,7 +17,7 @@ use reach_ipc::transport::{self, ControllerPorts, PlantPorts};
 use reach_ipc::wait::WaitMode;
 use reach_shared::control::{AdaptConfig, Controller};
 use reach_shared::msg::state_flags;
-use reach_shared::rbf::{RbfNetwork, RbfParams};
+use reach_shared::rbf::{Precision, RbfNetwork, RbfParams};
 use reach_shared::runner::{PlantOptions, Runner};
 use reach_shared::scenario::Scenario;
 
@@ -175,5 +175,10 @@ fn controller_loop_allocates_nothing() {
         run(&mut teacher, mode, &format!("t{m}"));
         let mut rbf = Controller::rbf(network(200), AdaptConfig::default());
         run(&mut rbf, mode, &format!("r{m}"));
+        // `--precision f32`: the f32 kernel on the mirror of the centers, made at setup.
+        let mut net32 = network(200);
+        net32.set_precision(Precision::F32);
+        let mut rbf32 = Controller::rbf(net32, AdaptConfig::default());
+        run(&mut rbf32, mode, &format!("f{m}"));
     }
 }
