@@ -76,6 +76,11 @@ pub struct SoakArgs {
     #[arg(long, value_name = "MODE", default_value = "hybrid")]
     pub wait: String,
 
+    /// Arithmetic of the controller's forward pass (f64, or f32: distances and exp in single
+    /// precision; `reach-controller run --precision`).
+    #[arg(long, value_name = "P", default_value = "f64")]
+    pub precision: String,
+
     /// Torque deadline of the plant (µs after publish; default: half the period).
     #[arg(long, value_name = "US")]
     pub deadline_us: Option<u64>,
@@ -385,6 +390,9 @@ fn run(a: &SoakArgs) -> Result<bool, String> {
     if !["event", "spin", "hybrid"].contains(&a.wait.as_str()) {
         return Err(format!("--wait {} must be event, spin or hybrid", a.wait));
     }
+    if !["f64", "f32"].contains(&a.precision.as_str()) {
+        return Err(format!("--precision {} must be f64 or f32", a.precision));
+    }
     if !(a.max_place_error_mm.is_finite() && a.max_place_error_mm > 0.0) {
         return Err("--max-place-error-mm must be > 0".into());
     }
@@ -504,6 +512,8 @@ fn run(a: &SoakArgs) -> Result<bool, String> {
         s("--exit-after-run"),
         s("--wait"),
         a.wait.clone(),
+        s("--precision"),
+        a.precision.clone(),
         s("--summary"),
         csum_path.display().to_string(),
     ];
@@ -945,7 +955,7 @@ fn run(a: &SoakArgs) -> Result<bool, String> {
         "interrupted": interrupted,
         "config": {
             "duration_s": a.duration, "rate_hz": a.rate, "model": a.model.display().to_string(),
-            "seed": a.seed, "wait": a.wait, "deadline_us": a.deadline_us,
+            "seed": a.seed, "wait": a.wait, "precision": a.precision, "deadline_us": a.deadline_us,
             "fifo": a.fifo, "mlock": a.mlock,
             "cpu_plant": cpu_p, "cpu_controller": cpu_c, "service_prefix": prefix,
             "warmup_s": warmup, "bin_dir": bin_dir.display().to_string(),

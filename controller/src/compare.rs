@@ -8,6 +8,7 @@ use std::process::ExitCode;
 use rayon::prelude::*;
 use reach_shared::control::{AdaptConfig, Controller};
 use reach_shared::model::Model;
+use reach_shared::rbf::Precision;
 use reach_shared::runner::{MoveMetrics, PlantOptions};
 use reach_shared::scenario::Scenario;
 use reach_shared::sim;
@@ -41,6 +42,9 @@ pub struct CompareArgs {
     /// Also print every move's final error (mm) and rise against the teacher's per controller.
     #[arg(long)]
     pub per_move: bool,
+    /// Arithmetic of the networks' forward pass.
+    #[arg(long, value_enum, default_value_t = crate::PrecisionArg::F64)]
+    pub precision: crate::PrecisionArg,
     #[command(flatten)]
     pub adapt: AdaptArgs,
 }
@@ -85,7 +89,19 @@ fn within_goal(final_mm: f64, rise_rel: f64) -> bool {
     final_mm < GOAL_FINAL_MM && rise_rel.abs() <= GOAL_RISE_REL
 }
 
-fn run_one(sc: &Scenario, which: usize, net: &Model, cfg: AdaptConfig, noise: f64) -> MoveMetrics {
+fn run_one(
+    sc: &Scenario,
+    which: usize,
+    model: &Model,
+    precision: Precision,
+    cfg: AdaptConfig,
+    noise: f64,
+) -> MoveMetrics {
+    let net = || {
+        let mut n = model.network();
+        n.set_precision(precision);
+        n
+    };
     let opts = PlantOptions {
         acc_noise: noise,
         seed: 11,
@@ -96,10 +112,10 @@ fn run_one(sc: &Scenario, which: usize, net: &Model, cfg: AdaptConfig, noise: f6
     let r = match which {
         0 => sim::simulate_teacher_knowing_payload(&sc, opts, ignore),
         1 => sim::simulate(&sc, &mut Controller::teacher(), opts, ignore),
-        2 => sim::simulate(&sc, &mut Controller::rbf(net.network(), cfg), opts, ignore),
+        2 => sim::simulate(&sc, &mut Controller::rbf(net(), cfg), opts, ignore),
         3 => {
             sc.adapt = true;
-            sim::simulate(&sc, &mut Controller::rbf(net.network(), cfg), opts, ignore)
+            sim::simulate(&sc, &mut Controller::rbf(net(), cfg), opts, ignore)
         }
         _ => sim::simulate(
             &sc,
@@ -147,7 +163,7 @@ pub fn main(a: CompareArgs) -> ExitCode {
             .map(|w| {
                 moves
                     .par_iter()
-                    .map(|sc| run_one(sc, w, &model, cfg, a.sensor_noise))
+                    .map(|sc| run_one(sc, w, &model, a.precision.get(), cfg, a.sensor_noise))
                     .collect()
             })
             .collect();

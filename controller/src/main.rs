@@ -35,6 +35,26 @@ pub enum ControllerArg {
     SlotineLi,
 }
 
+/// The arithmetic of the network's forward pass (`RbfNetwork::set_precision`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ValueEnum)]
+pub enum PrecisionArg {
+    /// f64 throughout: the default, and the arithmetic of every documented figure.
+    #[default]
+    F64,
+    /// Distances and exp in f32 against f64 weights and sums: 0.56-0.70x the inference cost on a
+    /// Zen 1 AVX2 VM, the shipped model's torques within 6.6e-3 Nm of f64's (docs/bench.md).
+    F32,
+}
+
+impl PrecisionArg {
+    pub fn get(self) -> reach_shared::rbf::Precision {
+        match self {
+            PrecisionArg::F64 => reach_shared::rbf::Precision::F64,
+            PrecisionArg::F32 => reach_shared::rbf::Precision::F32,
+        }
+    }
+}
+
 // The command line is parsed once at start-up and matched once: the variants' sizes cost nothing.
 #[allow(clippy::large_enum_variant)]
 #[derive(Debug, Subcommand)]
@@ -87,6 +107,9 @@ pub struct SimulateArgs {
     /// Give the teacher the true payload of each move (a baseline; default: nominal model).
     #[arg(long)]
     pub teacher_knows_payload: bool,
+    /// Arithmetic of the network's forward pass (`--controller rbf`).
+    #[arg(long, value_enum, default_value_t = PrecisionArg::F64)]
+    pub precision: PrecisionArg,
     #[command(flatten)]
     pub adapt: AdaptArgs,
 }

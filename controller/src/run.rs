@@ -37,6 +37,10 @@ pub struct RunArgs {
     #[arg(long, value_name = "FILE")]
     pub model: Option<PathBuf>,
 
+    /// Arithmetic of the network's forward pass (`--controller rbf`).
+    #[arg(long, value_enum, default_value_t = crate::PrecisionArg::F64)]
+    pub precision: crate::PrecisionArg,
+
     /// How to wait for the state: `event` (block in the iceoryx2 Listener), `spin` (busy-poll,
     /// one full core), `hybrid` (sleep until --spin-margin-us before the next state is due, then
     /// poll; fall back to the Listener if it does not come within half a period).
@@ -138,8 +142,13 @@ fn daemon(a: &RunArgs) -> Result<(), (u8, String)> {
         return Err((2, "--max-idle must be >= 0 seconds".into()));
     }
     let adapt = a.adapt.config().map_err(|m| (2, m))?;
-    let mut ctrl = crate::simulate::build_controller_with(a.controller, a.model.as_deref(), adapt)
-        .map_err(|(m, c)| (c, m))?;
+    let mut ctrl = crate::simulate::build_controller_with(
+        a.controller,
+        a.model.as_deref(),
+        adapt,
+        a.precision.get(),
+    )
+    .map_err(|(m, c)| (c, m))?;
     signal::install().map_err(|e| (1, format!("cannot install signal handlers: {e}")))?;
     let cfg = transport::config(&a.service_prefix, a.iox_config.as_deref()).map_err(setup_err)?;
     let (node, _cleanup) = transport::open_node("reach-controller", &cfg).map_err(setup_err)?;
@@ -166,8 +175,11 @@ fn daemon(a: &RunArgs) -> Result<(), (u8, String)> {
             ControllerArg::Rbf => "rbf",
             ControllerArg::SlotineLi => "slotine-li",
         },
-        ctrl.network()
-            .map_or(String::new(), |n| format!(" ({} centers)", n.len())),
+        ctrl.network().map_or(String::new(), |n| format!(
+            " ({} centers, {})",
+            n.len(),
+            n.precision().name()
+        )),
         a.wait,
         a.service_prefix,
         controller_id
@@ -320,6 +332,7 @@ fn summarise(
             "role": "controller",
             "controller": match a.controller { ControllerArg::Teacher => "teacher", ControllerArg::Rbf => "rbf", ControllerArg::SlotineLi => "slotine-li" },
             "stopped_by": stop_s,
+            "precision": ctrl.network().map(|n| n.precision().name()),
             "wait": a.wait.name(),
             "wall_s": wall_s,
             "samples": s.samples,

@@ -5,6 +5,7 @@ use std::process::ExitCode;
 use reach_shared::control::{AdaptConfig, Controller};
 use reach_shared::hold::StopCause;
 use reach_shared::model::Model;
+use reach_shared::rbf::Precision;
 use reach_shared::runner::{MoveMetrics, PlantOptions};
 use reach_shared::scenario::Scenario;
 use reach_shared::sim;
@@ -16,6 +17,7 @@ pub fn build_controller_with(
     kind: ControllerArg,
     model: Option<&std::path::Path>,
     adapt: AdaptConfig,
+    precision: Precision,
 ) -> Result<Controller, (String, u8)> {
     match kind {
         ControllerArg::Teacher => Ok(Controller::teacher()),
@@ -26,7 +28,9 @@ pub fn build_controller_with(
         ControllerArg::Rbf => {
             let path = model.ok_or(("--controller rbf needs --model FILE".to_string(), 2))?;
             let m = Model::load(path).map_err(|e| (format!("{e}"), 2))?;
-            Ok(Controller::rbf(m.network(), adapt))
+            let mut net = m.network();
+            net.set_precision(precision);
+            Ok(Controller::rbf(net, adapt))
         }
     }
 }
@@ -104,7 +108,7 @@ pub fn main(a: SimulateArgs) -> ExitCode {
         }
         None
     } else {
-        match build_controller_with(a.controller, a.model.as_deref(), adapt) {
+        match build_controller_with(a.controller, a.model.as_deref(), adapt, a.precision.get()) {
             Ok(c) => Some(c),
             Err((msg, code)) => {
                 eprintln!("error: {msg}");

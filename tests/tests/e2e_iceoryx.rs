@@ -508,6 +508,18 @@ fn e2e_rbf_adapting_log_equals_simulate_bit_for_bit() {
 }
 
 #[test]
+fn e2e_rbf_f32_adapting_log_equals_simulate_bit_for_bit() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    // `--precision f32` on both sides: the daemon's f32 kernel gives simulate's bits too.
+    bit_for_bit(
+        "rbf32",
+        true,
+        &["--controller", "rbf", "--precision", "f32"],
+        &["--controller", "rbf", "--precision", "f32"],
+    );
+}
+
+#[test]
 fn e2e_second_controller_is_refused() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let dir = TempDir::new("lock");

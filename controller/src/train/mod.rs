@@ -338,6 +338,9 @@ pub struct ValidateArgs {
     /// `cross` (the straight line passes within 0.15 m of the yaw axis).
     #[arg(long, value_enum, default_value_t = validate::MoveSet::Random)]
     pub set: validate::MoveSet,
+    /// Arithmetic of the network's forward pass.
+    #[arg(long, value_enum, default_value_t = crate::PrecisionArg::F64)]
+    pub precision: crate::PrecisionArg,
     /// Print JSON instead of a table.
     #[arg(long)]
     pub json: bool,
@@ -1252,7 +1255,9 @@ pub fn validate_main(a: ValidateArgs) -> ExitCode {
         return fail("--payload must be in [0, 10] kg");
     }
     let moves = validate::validation_moves(a.set, a.seed, a.moves, a.payload, 15.0);
-    let (rows, s) = validate::compare(&m.network(), &moves);
+    let mut net = m.network();
+    net.set_precision(a.precision.get());
+    let (rows, s) = validate::compare(&net, &moves);
     if a.json {
         let v = serde_json::json!({ "summary": s, "moves": rows });
         println!("{}", serde_json::to_string_pretty(&v).expect("plain data"));
