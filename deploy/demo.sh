@@ -10,6 +10,7 @@
 #
 # Environment: RUN_DIR (default out/demo-<time>), PREFIX (iceoryx2 service prefix, default
 # reach-demo), WAIT (event|spin|hybrid, default hybrid), RT_FLAGS (e.g. "--fifo 80 --mlock"),
+# PRECISION (f64|f32, the network's forward pass, default f64; docs/bench.md),
 # PLANT_CPU / CONTROLLER_CPU (default 1 / 0 when the machine has two CPUs or more).
 set -euo pipefail
 
@@ -28,6 +29,7 @@ MODEL="${2:-models/default.safetensors}"
 PREFIX="${PREFIX:-reach-demo}"
 WAIT="${WAIT:-hybrid}"
 RT_FLAGS="${RT_FLAGS:-}"
+PRECISION="${PRECISION:-f64}"
 RUN_DIR="${RUN_DIR:-out/demo-$(date +%Y%m%d-%H%M%S)}"
 BIN="$ROOT/target/release"
 
@@ -42,8 +44,8 @@ if [ ! -x "$BIN/reach-plant" ] || [ ! -x "$BIN/reach-controller" ] \
 fi
 
 if [ -f "$MODEL" ]; then
-    CTRL_ARGS=(--controller rbf --model "$MODEL")
-    echo "demo: controller rbf, model $MODEL"
+    CTRL_ARGS=(--controller rbf --model "$MODEL" --precision "$PRECISION")
+    echo "demo: controller rbf, model $MODEL, precision $PRECISION"
 else
     CTRL_ARGS=(--controller teacher)
     echo "demo: model $MODEL does not exist (train one first); using --controller teacher instead"
