@@ -13,6 +13,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitCode, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
+use reach_shared::rbf::Precision;
 use reach_shared::runner::{MoveMetrics, MoveTracker};
 use serde_json::{Value, json};
 
@@ -390,8 +391,13 @@ fn run(a: &SoakArgs) -> Result<bool, String> {
     if !["event", "spin", "hybrid"].contains(&a.wait.as_str()) {
         return Err(format!("--wait {} must be event, spin or hybrid", a.wait));
     }
-    if !["f64", "f32"].contains(&a.precision.as_str()) {
-        return Err(format!("--precision {} must be f64 or f32", a.precision));
+    if Precision::from_name(&a.precision).is_none() {
+        let names: Vec<_> = Precision::ALL.iter().map(|p| p.name()).collect();
+        return Err(format!(
+            "--precision {} must be one of {}",
+            a.precision,
+            names.join(", ")
+        ));
     }
     if !(a.max_place_error_mm.is_finite() && a.max_place_error_mm > 0.0) {
         return Err("--max-place-error-mm must be > 0".into());

@@ -179,6 +179,7 @@ fn soak_threshold_failure_exits_nonzero() {
         ),
         (&["--sensor-noise=-1"], "--sensor-noise"),
         (&["--fifo", "0"], "--fifo"),
+        (&["--precision", "f16"], "--precision"),
     ] {
         let mut args = vec!["soak", "--duration", "10s", "--out", out.to_str().unwrap()];
         args.extend(bad);
