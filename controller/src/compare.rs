@@ -97,11 +97,7 @@ fn run_one(
     cfg: AdaptConfig,
     noise: f64,
 ) -> MoveMetrics {
-    let net = || {
-        let mut n = model.network();
-        n.set_precision(precision);
-        n
-    };
+    let net = || model.network().with_precision(precision);
     let opts = PlantOptions {
         acc_noise: noise,
         seed: 11,

@@ -28,9 +28,10 @@ pub fn build_controller_with(
         ControllerArg::Rbf => {
             let path = model.ok_or(("--controller rbf needs --model FILE".to_string(), 2))?;
             let m = Model::load(path).map_err(|e| (format!("{e}"), 2))?;
-            let mut net = m.network();
-            net.set_precision(precision);
-            Ok(Controller::rbf(net, adapt))
+            Ok(Controller::rbf(
+                m.network().with_precision(precision),
+                adapt,
+            ))
         }
     }
 }

@@ -128,42 +128,37 @@ fn shipped(c: &mut Criterion) {
             return;
         }
     };
-    let mut net = model.network();
-    let n = net.len();
+    let n = model.network().len();
     eprintln!("model {}: N = {n}", path.display());
     let xs = inputs();
     let rates = AdaptConfig::default().rates;
     let mut g = c.benchmark_group("rbf_shipped");
     let mut k = 0;
-    g.throughput(Throughput::Elements(net.forward_flops()));
-    g.bench_with_input(BenchmarkId::new("forward", n), &n, |b, _| {
-        b.iter(|| black_box(net.forward_normalised(black_box(next(&xs, &mut k)))))
-    });
-    g.throughput(Throughput::Elements(net.ebp_weights_flops()));
-    g.bench_with_input(BenchmarkId::new("ebp_weights_only", n), &n, |b, _| {
-        b.iter(|| black_box(net.ebp_step(black_box(next(&xs, &mut k)), &Y, &rates)))
-    });
-    // The same step without the gain cap (`EbpRates::max_gain`): what the Σφ² pass costs.
-    let uncapped = EbpRates {
-        max_gain: [f64::INFINITY; 3],
-        ..rates
-    };
-    g.bench_with_input(
-        BenchmarkId::new("ebp_weights_only_uncapped", n),
-        &n,
-        |b, _| b.iter(|| black_box(net.ebp_step(black_box(next(&xs, &mut k)), &Y, &uncapped))),
-    );
-    // The same forward pass and service step in f32 (`--precision f32`), same model, same run.
-    let mut net32 = model.network();
-    net32.set_precision(Precision::F32);
-    g.throughput(Throughput::Elements(net32.forward_flops()));
-    g.bench_with_input(BenchmarkId::new("forward_f32", n), &n, |b, _| {
-        b.iter(|| black_box(net32.forward_normalised(black_box(next(&xs, &mut k)))))
-    });
-    g.throughput(Throughput::Elements(net32.ebp_weights_flops()));
-    g.bench_with_input(BenchmarkId::new("ebp_weights_only_f32", n), &n, |b, _| {
-        b.iter(|| black_box(net32.ebp_step(black_box(next(&xs, &mut k)), &Y, &rates)))
-    });
+    // The forward pass and the service's step in f64, then in f32 (`--precision f32`, rows
+    // suffixed `_f32`), same model, same run.
+    for (p, sfx) in [(Precision::F64, ""), (Precision::F32, "_f32")] {
+        let mut net = model.network().with_precision(p);
+        g.throughput(Throughput::Elements(net.forward_flops()));
+        g.bench_with_input(BenchmarkId::new(format!("forward{sfx}"), n), &n, |b, _| {
+            b.iter(|| black_box(net.forward_normalised(black_box(next(&xs, &mut k)))))
+        });
+        g.throughput(Throughput::Elements(net.ebp_weights_flops()));
+        let id = BenchmarkId::new(format!("ebp_weights_only{sfx}"), n);
+        g.bench_with_input(id, &n, |b, _| {
+            b.iter(|| black_box(net.ebp_step(black_box(next(&xs, &mut k)), &Y, &rates)))
+        });
+        if p == Precision::F64 {
+            // The same step without the gain cap (`EbpRates::max_gain`): what the Σφ² pass costs.
+            let uncapped = EbpRates {
+                max_gain: [f64::INFINITY; 3],
+                ..rates
+            };
+            let id = BenchmarkId::new("ebp_weights_only_uncapped", n);
+            g.bench_with_input(id, &n, |b, _| {
+                b.iter(|| black_box(net.ebp_step(black_box(next(&xs, &mut k)), &Y, &uncapped)))
+            });
+        }
+    }
     g.finish();
 }
 

@@ -738,6 +738,12 @@ impl RbfNetwork {
         }
     }
 
+    /// [`RbfNetwork::set_precision`] as a builder step: `model.network().with_precision(p)`.
+    pub fn with_precision(mut self, p: Precision) -> Self {
+        self.set_precision(p);
+        self
+    }
+
     /// The arithmetic of the forward pass.
     pub fn precision(&self) -> Precision {
         self.precision

@@ -22,9 +22,7 @@ fn model() -> Model {
 /// The log rows of a frozen run of `scenario` with the shipped model at precision `p`.
 fn frozen_run(scenario: &str, p: Precision) -> Vec<reach_shared::log::LogRow> {
     let sc = Scenario::load(&root().join("scenarios").join(scenario)).expect("scenario");
-    let mut net = model().network();
-    net.set_precision(p);
-    let mut c = Controller::rbf(net, AdaptConfig::default());
+    let mut c = Controller::rbf(model().network().with_precision(p), AdaptConfig::default());
     let mut rows = Vec::new();
     sim::simulate(&sc, &mut c, PlantOptions::default(), |r| {
         rows.push(*r);
@@ -50,8 +48,8 @@ fn f32_torques_of_the_shipped_model_stay_near_f64s_along_the_teachers_moves() {
     })
     .unwrap();
     assert!(states.len() > 1000);
-    let (mut a, mut b) = (model().network(), model().network());
-    b.set_precision(Precision::F32);
+    let mut a = model().network();
+    let mut b = a.clone().with_precision(Precision::F32);
     let mut worst = 0.0f64;
     for x in &states {
         let (ta, tb) = (a.predict(x), b.predict(x));

@@ -1255,8 +1255,7 @@ pub fn validate_main(a: ValidateArgs) -> ExitCode {
         return fail("--payload must be in [0, 10] kg");
     }
     let moves = validate::validation_moves(a.set, a.seed, a.moves, a.payload, 15.0);
-    let mut net = m.network();
-    net.set_precision(a.precision.get());
+    let net = m.network().with_precision(a.precision.get());
     let (rows, s) = validate::compare(&net, &moves);
     if a.json {
         let v = serde_json::json!({ "summary": s, "moves": rows });

@@ -176,8 +176,7 @@ fn controller_loop_allocates_nothing() {
         let mut rbf = Controller::rbf(network(200), AdaptConfig::default());
         run(&mut rbf, mode, &format!("r{m}"));
         // `--precision f32`: the f32 kernel on the mirror of the centers, made at setup.
-        let mut net32 = network(200);
-        net32.set_precision(Precision::F32);
+        let net32 = network(200).with_precision(Precision::F32);
         let mut rbf32 = Controller::rbf(net32, AdaptConfig::default());
         run(&mut rbf32, mode, &format!("f{m}"));
     }
