@@ -4,7 +4,8 @@
 //! normalisation of `--output-scale base`, the per-joint tubes of `--epsilon-nm`, the DAgger
 //! moves' EBP rate of `--dagger-eta`, the axis moves of `--dagger-axis`, the release moves of
 //! `--dagger-release`, the teacher's cross rows of `--base-cross`, the nearer cross moves of
-//! `--cross-rho` and the teacher's starts near the yaw axis of `--axis-starts`.
+//! `--cross-rho`, the near band's moves of `--dagger-near` and the teacher's starts near the
+//! yaw axis of `--axis-starts`.
 
 #[path = "faults_common.rs"]
 mod common;
@@ -122,6 +123,8 @@ fn train_is_bit_for_bit_repeatable_across_thread_counts() {
         // The recipe's moves across the yaw axis (its DAgger cross moves and its cross pool)
         // drawn with their line nearer the axis.
         ("--cross-rho", "0.08"),
+        // Moves whose line passes the axis just beyond the cross moves' band (0.15–0.25 m).
+        ("--dagger-near", "4"),
         // Fewer rows from the teacher's first 0.2 s of moves from rest near the yaw axis
         // than these runs' 60 (the shipped recipe: 1000).
         ("--axis-starts", "20"),

@@ -203,6 +203,10 @@ pub struct Overrides {
     /// `--cross-rho`, 0.15 m in the shipped recipe).
     #[arg(long)]
     pub dagger_cross: Option<usize>,
+    /// Extra DAgger moves per round whose straight line passes near the yaw axis but outside
+    /// the cross moves' band: farther than `--cross-rho` from it and within 0.25 m (0 = none).
+    #[arg(long)]
+    pub dagger_near: Option<usize>,
     /// Extra DAgger moves per round with a random payload (0–2 kg), the network adapting.
     #[arg(long)]
     pub dagger_payload: Option<usize>,
@@ -303,6 +307,7 @@ impl Overrides {
         rc.dagger_long = self.dagger_long.unwrap_or(rc.dagger_long);
         rc.dagger_axis = self.dagger_axis.unwrap_or(rc.dagger_axis);
         rc.dagger_cross = self.dagger_cross.unwrap_or(rc.dagger_cross);
+        rc.dagger_near = self.dagger_near.unwrap_or(rc.dagger_near);
         rc.dagger_payload = self.dagger_payload.unwrap_or(rc.dagger_payload);
         rc.dagger_max_speed = self.dagger_max_speed.unwrap_or(rc.dagger_max_speed);
         rc.dagger_eta = self.dagger_eta.unwrap_or(rc.dagger_eta);
@@ -361,6 +366,9 @@ pub struct RecipeConfig {
     pub dagger_axis: usize,
     /// Extra moves per DAgger round whose line passes near the yaw axis.
     pub dagger_cross: usize,
+    /// Extra moves per DAgger round whose line passes between `cross_rho` and
+    /// [`validate::NEAR_RHO_M`] from the yaw axis.
+    pub dagger_near: usize,
     /// Extra moves per DAgger round with a random payload, adapting.
     pub dagger_payload: usize,
     /// Joint speed (rad/s) that ends a DAgger episode.
@@ -528,6 +536,7 @@ pub fn recipe(r: Recipe, seed: u64) -> RecipeConfig {
             dagger_long: 0,
             dagger_axis: 0,
             dagger_cross: 0,
+            dagger_near: 0,
             dagger_payload: 0,
             dagger_max_speed: 10.0,
             dagger_eta: validate::DAGGER_ETA,
@@ -619,6 +628,7 @@ pub fn recipe(r: Recipe, seed: u64) -> RecipeConfig {
             dagger_long: 200,
             dagger_axis: 0,
             dagger_cross: 200,
+            dagger_near: 0,
             dagger_payload: 200,
             dagger_max_speed: 20.0,
             dagger_eta: validate::DAGGER_ETA,
@@ -707,6 +717,15 @@ fn check_dagger(o: &Overrides) -> Result<(), ExitCode> {
         return Err(fail(
             "--cross-rho must be a distance from 0.02 to 1 (m) from the yaw axis",
         ));
+    }
+    // The near band lies beyond the cross moves' distance: none is left past its outer edge.
+    if o.dagger_near.is_some_and(|n| n > 0)
+        && o.cross_rho.unwrap_or(validate::CROSS_RHO_M) >= validate::NEAR_RHO_M
+    {
+        return Err(fail(format!(
+            "--dagger-near needs --cross-rho below {} (m): the near band lies between the two",
+            validate::NEAR_RHO_M
+        )));
     }
     if o.dagger_max_speed
         .is_some_and(|v| !(v > 0.0 && v.is_finite()))
@@ -974,6 +993,10 @@ pub fn run_recipe(
     if rc.dagger_cross > 0 {
         meta.insert("dagger_cross".into(), rc.dagger_cross.to_string());
     }
+    // Not at 0, so that the recipes without the near band keep their bytes.
+    if rc.dagger_near > 0 {
+        meta.insert("dagger_near".into(), rc.dagger_near.to_string());
+    }
     if rc.dagger_payload > 0 {
         meta.insert("dagger_payload".into(), rc.dagger_payload.to_string());
     }
@@ -1077,6 +1100,7 @@ pub fn run_recipe(
                 axis: rc.dagger_axis,
                 cross: rc.dagger_cross,
                 cross_rho: rc.cross_rho,
+                near: rc.dagger_near,
                 payload: rc.dagger_payload,
                 stride: rc.dagger_stride,
                 max_speed: rc.dagger_max_speed,
@@ -1321,6 +1345,18 @@ mod tests {
         for bad in [0.0, 0.01, -0.1, 1.5, f64::NAN, f64::INFINITY] {
             assert!(!rho(bad), "--cross-rho {bad}");
         }
+        // --dagger-near: its band lies beyond --cross-rho, so a --cross-rho at or past its
+        // outer edge (0.25 m) would leave no move to draw (and the draw would never end).
+        let near = |n: usize, r: Option<f64>| {
+            check_dagger(&Overrides {
+                dagger_near: Some(n),
+                cross_rho: r,
+                ..Overrides::default()
+            })
+            .is_ok()
+        };
+        assert!(near(200, None) && near(200, Some(0.2)) && near(0, Some(0.3)));
+        assert!(!near(200, Some(0.25)) && !near(1, Some(0.5)));
     }
 
     /// The spread pick: distinct sorted rows, the same for a seed, a uniform pick at alpha 0,

@@ -128,6 +128,31 @@ pub fn cross_moves_within(
     )
 }
 
+/// The outer edge of the near band ([`near_moves`]): lines that pass farther from the yaw axis
+/// than the cross moves' distance but within this, m. On R18's four 1000-move screens the moves
+/// whose line passes 0.15–0.25 m from the axis miss a per-move goal about 18 times as often as
+/// the moves that keep farther away (22 of 875 against 4 of 2805; the cross band: 34 of 316),
+/// seed 2024's move 16 among them (docs/learning.md, session 42).
+pub const NEAR_RHO_M: f64 = 0.25;
+
+/// `n` seeded moves from rest whose straight line passes farther than `inner` m from the yaw
+/// axis and within [`NEAR_RHO_M`]; start, target and C are drawn as in [`random_moves`] and the
+/// other draws skipped. `inner` must be below [`NEAR_RHO_M`] (the band would be empty).
+pub fn near_moves(seed: u64, n: usize, payload: f64, timeout_s: f64, inner: f64) -> Vec<Scenario> {
+    debug_assert!(inner < NEAR_RHO_M || n == 0);
+    draw_moves_where(
+        seed,
+        n,
+        payload,
+        timeout_s,
+        |_| true,
+        |s, t| {
+            let rho = line_rho(s, t);
+            rho > inner && rho <= NEAR_RHO_M
+        },
+    )
+}
+
 /// One validation move: the network against the teacher.
 #[derive(Debug, Clone, Serialize)]
 pub struct Compared {
@@ -346,6 +371,9 @@ pub struct DaggerRound {
     /// How near the yaw axis the lines of the `cross` moves pass, m ([`CROSS_RHO_M`] in the
     /// shipped recipe).
     pub cross_rho: f64,
+    /// Extra moves whose line passes between `cross_rho` and [`NEAR_RHO_M`] from the yaw axis
+    /// ([`near_moves`]), no payload, frozen.
+    pub near: usize,
     /// Extra moves with a payload drawn from [0, 2] kg, half of them long, driven by the
     /// *adaptive* network (the states it visits while it learns a load are the ones the service
     /// meets in pick-and-place; the labels stay the nominal teacher's).
@@ -407,6 +435,8 @@ pub fn dagger_round(net: &RbfNetwork, seed: u64, r: &DaggerRound) -> Dataset {
         8.0,
         r.cross_rho,
     ));
+    // Their own stream too; with none, every other move keeps its place (and its label phase).
+    scenarios.extend(near_moves(seed ^ 0x4e_a2, r.near, 0.0, 8.0, r.cross_rho));
     if r.payload > 0 {
         let half = r.payload / 2;
         let mut loaded = random_moves(seed ^ 0x9a_710a, r.payload - half, 0.0, 8.0);
@@ -622,6 +652,28 @@ mod tests {
             assert!(workspace::contains(s) && workspace::contains(t));
             assert!(line_rho(s, t) <= 0.08);
         }
+    }
+
+    /// The near band's moves pass the axis beyond the cross moves' distance and within
+    /// [`NEAR_RHO_M`], seeded; none asked, none drawn.
+    #[test]
+    fn near_moves_pass_the_axis_between_the_cross_band_and_its_edge() {
+        let n = near_moves(5, 40, 0.0, 8.0, CROSS_RHO_M);
+        assert_eq!(n.len(), 40);
+        for sc in &n {
+            let s = DVec3::from_array(sc.start);
+            let t = DVec3::from_array(sc.moves[0].target);
+            assert!(workspace::contains(s) && workspace::contains(t));
+            let rho = line_rho(s, t);
+            assert!(
+                rho > CROSS_RHO_M && rho <= NEAR_RHO_M,
+                "line {rho} m from the axis"
+            );
+            assert!(!sc.adapt && sc.moves[0].payload_kg == 0.0);
+        }
+        assert_eq!(near_moves(5, 40, 0.0, 8.0, CROSS_RHO_M), n);
+        assert_ne!(near_moves(6, 40, 0.0, 8.0, CROSS_RHO_M), n);
+        assert!(near_moves(5, 0, 0.0, 8.0, CROSS_RHO_M).is_empty());
     }
 
     /// Every move of a compared set runs on its own, yet its figures carry its place in the set
