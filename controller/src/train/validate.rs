@@ -129,10 +129,11 @@ pub fn cross_moves_within(
 }
 
 /// The outer edge of the near band ([`near_moves`]): lines that pass farther from the yaw axis
-/// than the cross moves' distance but within this, m. On R18's four 1000-move screens the moves
-/// whose line passes 0.15–0.25 m from the axis miss a per-move goal about 18 times as often as
-/// the moves that keep farther away (22 of 875 against 4 of 2805; the cross band: 34 of 316),
-/// seed 2024's move 16 among them (docs/learning.md, session 42).
+/// than the cross moves' distance but within this, m. On R18's four 1000-move screens (seed 777
+/// in f64, 778–780 with `--precision f32`) the moves whose line passes 0.15–0.25 m from the
+/// axis miss a per-move goal about 18 times as often as the moves that keep farther away (22
+/// of 875 against 4 of 2805; the cross band: 34 of 316), seed 2024's move 16 among them. 200
+/// such DAgger moves per round did not mend them (docs/learning.md, "The near band").
 pub const NEAR_RHO_M: f64 = 0.25;
 
 /// `n` seeded moves from rest whose straight line passes farther than `inner` m from the yaw
