@@ -30,6 +30,7 @@ fn network(n: usize) -> RbfNetwork {
         output_mean: [0.0; OUT],
         output_scale: [1.0; OUT],
         frame: Default::default(),
+        yaw_scale: None,
     })
 }
 

@@ -6,7 +6,10 @@
 //! the metadata key `input_frame` (`"world"` or `"arm"`, [`InputFrame`]): an `"arm"` network turns
 //! the tip error by −q1 and drops q1 before normalising. A world-frame model is still written as
 //! version 1 (the same bytes as before version 2 existed), so a reader of version 1 only refuses
-//! exactly the files it would misread.
+//! exactly the files it would misread. Version 3 adds `yaw_scale` (`"power,floor,reference"`,
+//! [`YawScale`]: the network's first output is τ1 over the nominal arm's yaw-inertia factor) on
+//! top of version 2's `input_frame`; a model without one is written as before, so readers of
+//! versions 1 and 2 refuse only the files whose τ1 they would misread.
 //!
 //! Loading checks everything a corrupt or foreign file can get wrong and names the problem.
 
@@ -16,13 +19,41 @@ use std::path::Path;
 use safetensors::SafeTensors;
 use safetensors::tensor::{Dtype, TensorView};
 
-use crate::rbf::{DIM, InputFrame, OUT, RbfNetwork, RbfParams};
+use crate::rbf::{DIM, InputFrame, OUT, RbfNetwork, RbfParams, YawScale};
 
 pub const FORMAT: &str = "reach-rbf";
 /// The version written for a world-frame model (SPEC §7 as written).
 pub const FORMAT_VERSION: &str = "1";
 /// The version written for a model with another [`InputFrame`] (metadata `input_frame`).
 pub const FORMAT_VERSION_FRAME: &str = "2";
+/// The version written for a model with a [`YawScale`] (metadata `yaw_scale` and `input_frame`).
+pub const FORMAT_VERSION_YAW: &str = "3";
+
+/// `yaw_scale`'s metadata text: "power,floor,reference".
+pub fn yaw_scale_text(s: &YawScale) -> String {
+    format!("{},{},{}", s.power, s.floor, s.reference)
+}
+
+/// Parses `yaw_scale`'s metadata text, or says what is wrong with it.
+pub fn parse_yaw_scale(t: &str) -> Result<YawScale, String> {
+    let v: Vec<f64> = t
+        .split(',')
+        .map(|x| x.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .map_err(|_| format!("{t:?} is not three numbers \"power,floor,reference\""))?;
+    let [power, floor, reference] = v[..] else {
+        return Err(format!(
+            "{t:?} is not three numbers \"power,floor,reference\""
+        ));
+    };
+    let s = YawScale {
+        power,
+        floor,
+        reference,
+    };
+    s.check().map_err(|p| format!("{t:?}: {p}"))?;
+    Ok(s)
+}
 
 /// A model file that could not be used, with what is wrong.
 #[derive(Debug, thiserror::Error)]
@@ -52,7 +83,7 @@ pub enum ModelError {
         problem: String,
     },
     #[error(
-        "model format version {found:?} is not supported (this build reads versions {FORMAT_VERSION} and {FORMAT_VERSION_FRAME} of `{FORMAT}`)"
+        "model format version {found:?} is not supported (this build reads versions {FORMAT_VERSION}, {FORMAT_VERSION_FRAME} and {FORMAT_VERSION_YAW} of `{FORMAT}`)"
     )]
     Version { found: String },
     #[error("cannot write model {path}: {source}")]
@@ -123,12 +154,13 @@ impl Model {
                     "{f:?} in a version {FORMAT_VERSION} file (version {FORMAT_VERSION} is world-frame only)"
                 )));
             }
-            (Some(FORMAT_VERSION_FRAME), None) => {
+            (Some(FORMAT_VERSION_FRAME | FORMAT_VERSION_YAW), None) => {
                 return Err(invalid_frame(format!(
-                    "missing (version {FORMAT_VERSION_FRAME} files name their input frame)"
+                    "missing (version {} files name their input frame)",
+                    version.unwrap_or_default()
                 )));
             }
-            (Some(FORMAT_VERSION_FRAME), Some(f)) => InputFrame::from_name(f)
+            (Some(FORMAT_VERSION_FRAME | FORMAT_VERSION_YAW), Some(f)) => InputFrame::from_name(f)
                 .ok_or_else(|| invalid_frame(format!("{f:?} is not \"world\" or \"arm\"")))?,
             (Some(v), _) => return Err(ModelError::Version { found: v.into() }),
             (None, _) => {
@@ -136,6 +168,25 @@ impl Model {
                     found: "(none: metadata has no format_version)".into(),
                 });
             }
+        };
+        let invalid_yaw = |problem: String| ModelError::Invalid {
+            field: "yaw_scale",
+            problem,
+        };
+        let yaw_scale = match (version, metadata.get("yaw_scale")) {
+            (Some(FORMAT_VERSION_YAW), Some(t)) => Some(parse_yaw_scale(t).map_err(invalid_yaw)?),
+            (Some(FORMAT_VERSION_YAW), None) => {
+                return Err(invalid_yaw(format!(
+                    "missing (version {FORMAT_VERSION_YAW} files carry their yaw scale)"
+                )));
+            }
+            (_, Some(t)) => {
+                return Err(invalid_yaw(format!(
+                    "{t:?} in a version {} file (only version {FORMAT_VERSION_YAW} has one)",
+                    version.unwrap_or_default()
+                )));
+            }
+            (_, None) => None,
         };
         let st = SafeTensors::deserialize(bytes).map_err(|e| ModelError::Corrupt(e.to_string()))?;
         let c = tensor(&st, "centers")?;
@@ -194,6 +245,7 @@ impl Model {
                 output_mean,
                 output_scale,
                 frame,
+                yaw_scale,
             },
             metadata,
         })
@@ -237,14 +289,20 @@ impl Model {
             .map(|(k, v)| (k.clone(), v.clone()))
             .collect();
         meta.insert("format".into(), FORMAT.into());
-        match p.frame {
-            InputFrame::World => {
+        meta.remove("yaw_scale");
+        match (p.frame, p.yaw_scale) {
+            (InputFrame::World, None) => {
                 meta.remove("input_frame");
                 meta.insert("format_version".into(), FORMAT_VERSION.into());
             }
-            f => {
+            (f, None) => {
                 meta.insert("input_frame".into(), f.name().into());
                 meta.insert("format_version".into(), FORMAT_VERSION_FRAME.into());
+            }
+            (f, Some(s)) => {
+                meta.insert("input_frame".into(), f.name().into());
+                meta.insert("yaw_scale".into(), yaw_scale_text(&s));
+                meta.insert("format_version".into(), FORMAT_VERSION_YAW.into());
             }
         }
         let mut header = serde_json::Map::new();

@@ -566,6 +566,64 @@ mod kernel32 {
 
 pub use kernel::variant as kernel_variant;
 
+/// The yaw output fitted relative to the nominal arm's yaw inertia (model metadata `yaw_scale`,
+/// format version 3; a study option, docs/learning.md "The yaw torque over the yaw inertia").
+///
+/// The network's first output is g, and the yaw torque is τ1 = s(q) · g with
+/// s(q) = (max(H11(q), floor) / reference)^power, H11 the yaw entry of the nominal arm's inertia
+/// matrix (SPEC §1; it depends on q2 and q3 only). A torque error δτ1 turns the yaw joint by
+/// δτ1 / H11, so a fit that spends the same effort on every Nm lets the arm, where it hangs near
+/// the axis (H11 ≈ 0.08 kg m² against 2 stretched out), turn with errors many times those of the
+/// rest of the workspace; fitting g instead evens that out (power 1: the same yaw acceleration
+/// error everywhere; 0.5: half way). `None` is SPEC §3's plain τ = f(x).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct YawScale {
+    /// The exponent (0, 2].
+    pub power: f64,
+    /// H11 is floored at this before the ratio, kg m² (> 0).
+    pub floor: f64,
+    /// The yaw inertia where s = 1, kg m² (> 0).
+    pub reference: f64,
+}
+
+impl YawScale {
+    /// The shipped study's floor and reference (kg m²): 0.02 (below the 1 % quantile of the
+    /// training rows' H11) and 0.5 (between their 10 % and median values, 0.16 and 0.78).
+    pub const FLOOR: f64 = 0.02;
+    pub const REFERENCE: f64 = 0.5;
+
+    /// The scale with the default floor and reference.
+    pub fn with_power(power: f64) -> Self {
+        YawScale {
+            power,
+            floor: Self::FLOOR,
+            reference: Self::REFERENCE,
+        }
+    }
+
+    /// s(q) for the joint angles q2, q3 (allocation-free: a few dozen flops and one pow).
+    #[inline]
+    pub fn factor(&self, q2: f64, q3: f64) -> f64 {
+        let g = crate::arm::Geometry::new(&[0.0, q2, q3]);
+        let h11 = crate::arm::Arm::NOMINAL.mass_matrix(&g).x_axis.x;
+        libm::pow(h11.max(self.floor) / self.reference, self.power)
+    }
+
+    /// Why the values cannot be used, naming the part, or `Ok`.
+    pub fn check(&self) -> Result<(), &'static str> {
+        if !(self.power > 0.0 && self.power <= 2.0) {
+            return Err("power must be in (0, 2]");
+        }
+        if !(self.floor > 0.0 && self.floor.is_finite()) {
+            return Err("floor must be a finite value > 0 (kg m²)");
+        }
+        if !(self.reference > 0.0 && self.reference.is_finite()) {
+            return Err("reference must be a finite value > 0 (kg m²)");
+        }
+        Ok(())
+    }
+}
+
 /// Learning rates of the EBP update, per parameter group, on normalised data.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct EbpRates {
@@ -665,6 +723,8 @@ pub struct RbfNetwork {
     pub output_scale: [f64; OUT],
     /// The frame of the tip error the centers live in.
     pub frame: InputFrame,
+    /// The yaw output's scale by the yaw inertia (`None`: plain τ1).
+    pub yaw_scale: Option<YawScale>,
     /// Scratch: squared distances and kernel values of the last forward pass.
     dist: Vec<f64>,
     phi: Vec<f64>,
@@ -689,6 +749,8 @@ pub struct RbfParams {
     pub output_scale: [f64; OUT],
     /// See [`InputFrame`]; `World` is SPEC §3 as written.
     pub frame: InputFrame,
+    /// See [`YawScale`]; `None` is SPEC §3 as written.
+    pub yaw_scale: Option<YawScale>,
 }
 
 impl RbfNetwork {
@@ -718,6 +780,7 @@ impl RbfNetwork {
             output_mean: p.output_mean,
             output_scale: p.output_scale,
             frame: p.frame,
+            yaw_scale: p.yaw_scale,
             dist: vec![0.0; n],
             phi: vec![0.0; n],
             precision: Precision::F64,
@@ -779,6 +842,7 @@ impl RbfNetwork {
             output_mean: self.output_mean,
             output_scale: self.output_scale,
             frame: self.frame,
+            yaw_scale: self.yaw_scale,
         }
     }
 
@@ -912,7 +976,23 @@ impl RbfNetwork {
     pub fn predict(&mut self, x: &[f64; DIM]) -> [f64; OUT] {
         let xn = self.normalise_input(x);
         let f = self.forward_normalised(&xn);
-        self.denormalise_output(&f)
+        let mut y = self.denormalise_output(&f);
+        if let Some(s) = self.yaw_scale {
+            y[0] *= s.factor(x[1], x[2]);
+        }
+        y
+    }
+
+    /// A raw torque target y at the raw input x in the units of the network's outputs: y
+    /// itself, or with τ1 divided by the [`YawScale`] factor. What `fit` trains on and what an
+    /// EBP step moves the network towards.
+    #[inline]
+    pub fn output_target(&self, x: &[f64; DIM], y: &[f64; OUT]) -> [f64; OUT] {
+        let mut t = *y;
+        if let Some(s) = self.yaw_scale {
+            t[0] /= s.factor(x[1], x[2]);
+        }
+        t
     }
 
     /// The EBP error of a forward pass `f` at `xn` towards raw `y`: (raw, clamped to
@@ -982,7 +1062,7 @@ impl RbfNetwork {
     }
 
     /// One EBP step (SPEC §4) towards the raw pair (x, y): gradient descent on ½‖y_n − f(x_n)‖²
-    /// for w, b, c_i and γ, every change clamped to `rates.max_step`. Returns the normalised
+    /// (y_n: y in the network's units, [`RbfNetwork::output_target`], normalised) for w, b, c_i and γ, every change clamped to `rates.max_step`. Returns the normalised
     /// error before the step. On a NaN/Inf anywhere nothing is changed.
     pub fn ebp_step(
         &mut self,
@@ -991,6 +1071,7 @@ impl RbfNetwork {
         rates: &EbpRates,
     ) -> Result<[f64; OUT], EbpError> {
         let xn = self.normalise_input(x);
+        let y = &self.output_target(x, y);
         let weights_only = rates.centers == 0.0 && rates.gamma == 0.0;
         // The full update needs the squared distances, which only the f64 kernel leaves.
         let f = if weights_only {
@@ -1034,6 +1115,7 @@ impl RbfNetwork {
         rates: &EbpRates,
     ) -> Result<[f64; OUT], EbpError> {
         let xn = self.normalise_input(x);
+        let y = &self.output_target(x, y);
         let f = self.forward_plain(&xn);
         let (e_raw, e) = self.ebp_error(&xn, y, &f, rates)?;
         let n = self.n;
@@ -1120,6 +1202,7 @@ mod tests {
             output_mean: [0.0; OUT],
             output_scale: [1.0; OUT],
             frame: Default::default(),
+            yaw_scale: None,
         })
     }
 
@@ -1456,5 +1539,64 @@ mod tests {
         for o in 1..OUT {
             assert_eq!(col(&wa, o), col(&wp, o), "joint {}", o + 1);
         }
+    }
+
+    /// H11 of two uniform rods (SPEC §1) by hand: ∫ m/L (horizontal distance)² ds per rod.
+    fn h11_rods(q2: f64, q3: f64) -> f64 {
+        let (m, l) = (5.0, 0.4);
+        let (c2, c23) = (libm::cos(q2), libm::cos(q2 + q3));
+        let a = l * c2;
+        m * l * l * c2 * c2 / 3.0 + m * (a * a + a * c23 * l + c23 * c23 * l * l / 3.0)
+    }
+
+    #[test]
+    fn a_yaw_scale_multiplies_the_yaw_output_by_the_inertia_factor_and_ebp_learns_through_it() {
+        let s = YawScale::with_power(0.5);
+        assert!(s.check().is_ok());
+        for bad in [0.0, -1.0, 2.5, f64::NAN] {
+            assert!(YawScale::with_power(bad).check().is_err(), "power {bad}");
+        }
+        // The factor is the nominal arm's H11 (the rods by hand), floored, over the reference.
+        for (q2, q3) in [(0.0, 0.0), (1.643, -0.770), (0.6, -1.9), (1.4, 0.3)] {
+            let want = libm::pow(h11_rods(q2, q3).max(s.floor) / s.reference, 0.5);
+            let got = s.factor(q2, q3);
+            assert!(
+                (got - want).abs() <= 1e-12 * want,
+                "q2 {q2}, q3 {q3}: {got} vs {want}"
+            );
+        }
+        // Stretched out H11 = (1/3 + 7/3) · 5 kg · 0.16 m² = 2.13 kg m²; hanging straight down it is
+        // 0 and the floor holds.
+        assert!((s.factor(0.0, 0.0) - libm::sqrt(2.0 * 0.8 * 4.0 / 3.0 / 0.5)).abs() < 1e-12);
+        assert_eq!(
+            s.factor(core::f64::consts::FRAC_PI_2, 0.0),
+            libm::sqrt(0.02 / 0.5)
+        );
+        let (mut plain, mut scaled) = (net(150, 5), net(150, 5));
+        scaled.yaw_scale = Some(s);
+        assert_eq!(scaled.params().yaw_scale, Some(s));
+        let x = [0.4, 1.643, -0.770, 0.5, -0.2, 0.7, 0.12, -0.05, 0.08, 0.5];
+        let (p, q) = (plain.predict(&x), scaled.predict(&x));
+        let k = s.factor(x[1], x[2]);
+        assert!(k < 0.5, "the hanging arm's factor {k}");
+        assert_eq!(q[0].to_bits(), (p[0] * k).to_bits());
+        assert_eq!(
+            [q[1], q[2]].map(f64::to_bits),
+            [p[1], p[2]].map(f64::to_bits)
+        );
+        let t = scaled.output_target(&x, &q);
+        assert!((t[0] - p[0]).abs() <= 1e-12 * p[0].abs() && t[1] == p[1] && t[2] == p[2]);
+        // EBP towards a yaw torque 0.3 Nm off moves the torque (not the network's own output)
+        // there: the error shrinks step by step.
+        let y = [q[0] + 0.3, q[1], q[2]];
+        let rates = EbpRates::uniform(1e-2);
+        let mut last = 0.3;
+        for _ in 0..20 {
+            scaled.ebp_step(&x, &y, &rates).expect("finite");
+            let e = (y[0] - scaled.predict(&x)[0]).abs();
+            assert!(e < last, "{e} after {last}");
+            last = e;
+        }
+        assert!(last < 0.2, "{last}");
     }
 }

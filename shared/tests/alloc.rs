@@ -53,6 +53,7 @@ fn network(n: usize) -> RbfNetwork {
         output_mean: [0.0, -20.0, -5.0],
         output_scale: [5.0, 20.0, 8.0],
         frame: Default::default(),
+        yaw_scale: None,
     })
 }
 

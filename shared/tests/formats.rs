@@ -2,7 +2,7 @@
 
 use reach_shared::log::{self, LogRow};
 use reach_shared::model::{Model, ModelError};
-use reach_shared::rbf::{InputFrame, RbfParams};
+use reach_shared::rbf::{InputFrame, RbfParams, YawScale};
 use reach_shared::scenario::Scenario;
 
 const GOOD: &str = r#"
@@ -146,6 +146,7 @@ fn tiny_model() -> Model {
             output_mean: [0.0; 3],
             output_scale: [10.0; 3],
             frame: Default::default(),
+            yaw_scale: None,
         },
         metadata: Default::default(),
     }
@@ -260,6 +261,46 @@ fn a_bad_input_frame_is_refused_by_name() {
     ));
     assert!(
         e.contains("`input_frame`") && e.contains("version 1"),
+        "{e}"
+    );
+}
+
+#[test]
+fn a_yaw_scaled_model_is_written_as_version_3_and_a_bad_scale_is_refused_by_name() {
+    let mut y = tiny_model();
+    y.params.frame = InputFrame::Arm;
+    y.params.yaw_scale = Some(YawScale::with_power(0.5));
+    // A stale key cannot contradict the parameters: the writer follows them.
+    let mut stale = tiny_model();
+    stale
+        .metadata
+        .insert("yaw_scale".into(), "1,0.02,0.5".into());
+    assert_eq!(stale.to_bytes(), tiny_model().to_bytes());
+    let bytes = y.to_bytes();
+    let back = Model::from_bytes(&bytes).unwrap();
+    assert_eq!(back.params, y.params);
+    assert_eq!(back.metadata.get("format_version").unwrap(), "3");
+    assert_eq!(back.metadata.get("yaw_scale").unwrap(), "0.5,0.02,0.5");
+    let msg = |b: &[u8]| Model::from_bytes(b).unwrap_err().to_string();
+    let named = |e: &str, what: &str| e.contains("`yaw_scale`") && e.contains(what);
+    // Missing in a version-3 file, present in a version-2 one.
+    let e = msg(&patched(&bytes, "\"yaw_scale\"", "\"yaw_scalz\""));
+    assert!(named(&e, "missing"), "{e}");
+    let e = msg(&patched(
+        &bytes,
+        "\"format_version\":\"3\"",
+        "\"format_version\":\"2\"",
+    ));
+    assert!(named(&e, "version 2"), "{e}");
+    // Not three numbers, and a power out of range.
+    let e = msg(&patched(&bytes, "0.5,0.02,0.5", "0.5,0.02;0.5"));
+    assert!(named(&e, "three numbers"), "{e}");
+    let e = msg(&patched(&bytes, "0.5,0.02,0.5", "9.5,0.02,0.5"));
+    assert!(named(&e, "power"), "{e}");
+    // Version 3 still names its input frame.
+    let e = msg(&patched(&bytes, "\"input_frame\"", "\"input_framz\""));
+    assert!(
+        e.contains("`input_frame`") && e.contains("version 3"),
         "{e}"
     );
 }

@@ -25,6 +25,7 @@ fn constant_torque_net(tau: [f64; 3]) -> RbfNetwork {
         output_mean: tau,
         output_scale: [1.0; 3],
         frame: Default::default(),
+        yaw_scale: None,
     })
 }
 

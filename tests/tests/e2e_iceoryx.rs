@@ -172,6 +172,7 @@ fn synthetic_model(dir: &TempDir) -> PathBuf {
         output_mean: [0.0, 0.0, 0.0],
         output_scale: [1.0, 1.0, 1.0],
         frame: Default::default(),
+        yaw_scale: None,
     };
     let p = dir.path("synthetic.safetensors");
     Model {

@@ -261,6 +261,7 @@ pub fn synthetic_params() -> reach_shared::rbf::RbfParams {
         output_mean: [0.0, 0.0, 0.0],
         output_scale: [1.0, 1.0, 1.0],
         frame: Default::default(),
+        yaw_scale: None,
     }
 }
 

@@ -7,7 +7,7 @@ use rand::seq::index;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use reach_shared::model::Model;
-use reach_shared::rbf::{DIM, InputFrame, OUT, RbfNetwork, RbfParams};
+use reach_shared::rbf::{DIM, InputFrame, OUT, RbfNetwork, RbfParams, YawScale};
 use reach_svr::SvrParams;
 
 use super::data::Dataset;
@@ -61,6 +61,11 @@ pub struct FitConfig {
     /// The frame the network sees the tip error in ([`InputFrame`]): `Arm` turns every row's
     /// error by −q1 and drops q1 before the z-scores, and the model says so (format version 2).
     pub input_frame: InputFrame,
+    /// The yaw output fitted over the nominal arm's yaw-inertia factor ([`YawScale`]): every
+    /// row's τ1 is divided by s(q) before the z-scores, the model says so (format version 3)
+    /// and its inference multiplies back. The tube (`epsilon_nm`'s first value) is then in Nm
+    /// at the reference inertia. `None`: plain τ1 (SPEC §3).
+    pub yaw_scale: Option<YawScale>,
 }
 
 /// The rows that `FitConfig::epsilon_end` applies to: tip error below this, m.
@@ -104,6 +109,7 @@ impl Default for FitConfig {
             axis_c: None,
             input_weights: None,
             input_frame: InputFrame::World,
+            yaw_scale: None,
         }
     }
 }
@@ -268,9 +274,20 @@ pub fn fit(train: &Dataset, cfg: &FitConfig, meta: HashMap<String, String>) -> F
             *s /= w;
         }
     }
+    // The targets in the network's units (a copy only with a yaw scale).
+    let targets: std::borrow::Cow<[f64]> = match cfg.yaw_scale {
+        None => (&train.y[..]).into(),
+        Some(s) => train
+            .x
+            .chunks_exact(DIM)
+            .zip(train.y.chunks_exact(OUT))
+            .flat_map(|(x, y)| [y[0] / s.factor(x[1], x[2]), y[1], y[2]])
+            .collect::<Vec<f64>>()
+            .into(),
+    };
     let (om, os) = match cfg.output_norm {
         Some((m, s)) => (m.to_vec(), s.to_vec()),
-        None => zscore(&train.y, OUT),
+        None => zscore(&targets, OUT),
     };
     let mut xn = vec![0.0; n * DIM];
     for (i, r) in rows.chunks_exact(DIM).enumerate() {
@@ -279,7 +296,7 @@ pub fn fit(train: &Dataset, cfg: &FitConfig, meta: HashMap<String, String>) -> F
         }
     }
     let mut yn: [Vec<f64>; OUT] = [vec![0.0; n], vec![0.0; n], vec![0.0; n]];
-    for (i, r) in train.y.chunks_exact(OUT).enumerate() {
+    for (i, r) in targets.chunks_exact(OUT).enumerate() {
         for o in 0..OUT {
             yn[o][i] = (r[o] - om[o]) / os[o];
         }
@@ -396,6 +413,7 @@ pub fn fit(train: &Dataset, cfg: &FitConfig, meta: HashMap<String, String>) -> F
             output_mean: om.try_into().unwrap(),
             output_scale: os.try_into().unwrap(),
             frame: cfg.input_frame,
+            yaw_scale: cfg.yaw_scale,
         },
         metadata,
     };

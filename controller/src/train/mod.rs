@@ -11,7 +11,7 @@ use std::process::ExitCode;
 
 use clap::ValueEnum;
 use reach_shared::model::Model;
-use reach_shared::rbf::InputFrame;
+use reach_shared::rbf::{InputFrame, YawScale};
 
 use data::{Dataset, GenConfig};
 use fit::FitConfig;
@@ -81,6 +81,11 @@ pub struct FitArgs {
     /// error turned by −q1 and q1 dropped; model format version 2).
     #[arg(long, value_parser = frame_arg(), default_value = "world")]
     pub input_frame: InputFrame,
+    /// Fit the yaw torque over the nominal arm's yaw-inertia factor (max(H11, 0.02 kg m²) /
+    /// 0.5 kg m²)^POWER, POWER in (0, 2]: the model multiplies it back (format version 3). A
+    /// study option (docs/learning.md); absent: plain τ1.
+    #[arg(long, value_name = "POWER")]
+    pub yaw_scale: Option<f64>,
     /// Box constraint C of the SVR.
     #[arg(long, default_value_t = 100.0)]
     pub c: f64,
@@ -185,6 +190,11 @@ pub struct Overrides {
     /// recipe's.
     #[arg(long, value_parser = frame_arg())]
     pub input_frame: Option<InputFrame>,
+    /// Every fit's yaw torque over the nominal arm's yaw-inertia factor (max(H11, 0.02 kg m²) /
+    /// 0.5 kg m²)^POWER, POWER in (0, 2] (model format version 3; a study option, off in every
+    /// recipe: docs/learning.md).
+    #[arg(long, value_name = "POWER")]
+    pub yaw_scale: Option<f64>,
     /// DAgger rounds, moves per round, and recording stride.
     #[arg(long)]
     pub dagger_rounds: Option<usize>,
@@ -777,6 +787,16 @@ fn check_input_weights(
     Ok(Some(t))
 }
 
+/// `--yaw-scale` of `fit` and `train`: absent, or a power in (0, 2].
+fn check_yaw_scale(p: Option<f64>) -> Result<Option<YawScale>, ExitCode> {
+    let Some(p) = p else { return Ok(None) };
+    let s = YawScale::with_power(p);
+    match s.check() {
+        Ok(()) => Ok(Some(s)),
+        Err(why) => Err(fail(format!("--yaw-scale {p}: {why}"))),
+    }
+}
+
 /// `--epsilon-nm` of `fit` and `train`: absent, or three finite numbers > 0, and not with
 /// `--epsilon-end`; returns the tubes.
 fn check_epsilon_nm(
@@ -883,6 +903,10 @@ pub fn fit_main(a: FitArgs) -> ExitCode {
         Ok(w) => w,
         Err(e) => return e,
     };
+    let yaw_scale = match check_yaw_scale(a.yaw_scale) {
+        Ok(s) => s,
+        Err(e) => return e,
+    };
     let cfg = FitConfig {
         train_size: a.train_size,
         gamma: a.gamma,
@@ -896,6 +920,7 @@ pub fn fit_main(a: FitArgs) -> ExitCode {
         axis_c: a.axis_c,
         input_weights,
         input_frame: a.input_frame,
+        yaw_scale,
         ..FitConfig::default()
     };
     let idx = fit::pick(d.len(), a.train_size, a.seed);
@@ -1223,6 +1248,10 @@ pub fn train_main(a: TrainArgs) -> ExitCode {
     }
     if let Some(f) = a.over.input_frame {
         rc.fit.input_frame = f;
+    }
+    match check_yaw_scale(a.over.yaw_scale) {
+        Ok(y) => rc.fit.yaw_scale = y.or(rc.fit.yaw_scale),
+        Err(e) => return e,
     }
     let recipe_name = format!("{:?}", a.recipe).to_lowercase();
     if let Some(dir) = &a.save_rounds
@@ -1653,6 +1682,69 @@ mod tests {
     /// it gives the same torque for a state turned about the yaw axis, and a fit on the same
     /// rows turned is the same network (to the solver's rounding); the world fit is not blind
     /// to the turn.
+    #[test]
+    fn a_yaw_scaled_fit_fits_the_yaw_torque_over_the_inertia_factor() {
+        let (d, _) = rows_and_end_rows(8);
+        let cfg = FitConfig {
+            train_size: d.len(),
+            gamma: 0.05,
+            epsilon_nm: Some([0.3, 0.3, 0.05]),
+            input_frame: InputFrame::Arm,
+            ..FitConfig::default()
+        };
+        let s = YawScale::with_power(1.0);
+        let plain = fit::fit(&d, &cfg, HashMap::new()).model;
+        let scaled = fit::fit(
+            &d,
+            &FitConfig {
+                yaw_scale: Some(s),
+                ..cfg.clone()
+            },
+            HashMap::new(),
+        )
+        .model;
+        assert_eq!(plain.params.yaw_scale, None);
+        assert_eq!(scaled.params.yaw_scale, Some(s));
+        let back = Model::from_bytes(&scaled.to_bytes()).expect("reads back");
+        assert_eq!(back.params, scaled.params);
+        assert_eq!(back.metadata.get("format_version").unwrap(), "3");
+        // The yaw output was fitted on τ1 / s(q): its normalisation is that of those values.
+        let n = d.len() as f64;
+        let g: Vec<f64> = (0..d.len())
+            .map(|i| {
+                let (x, y) = d.row(i);
+                y[0] / s.factor(x[1], x[2])
+            })
+            .collect();
+        let mean = g.iter().sum::<f64>() / n;
+        assert!((scaled.params.output_mean[0] - mean).abs() <= 1e-9 * mean.abs().max(1.0));
+        assert_eq!(
+            scaled.params.output_mean[1..],
+            plain.params.output_mean[1..]
+        );
+        // The pitch joints are the same fit; the yaw torque, multiplied back, fits the data.
+        let (mut a, mut b) = (plain.network(), scaled.network());
+        let (mut se, mut var, mut pitch) = (0.0, 0.0, 0.0f64);
+        let y0_mean = (0..d.len()).map(|i| d.row(i).1[0]).sum::<f64>() / n;
+        for i in 0..d.len() {
+            let (x, y) = d.row(i);
+            let (p, q) = (a.predict(&x), b.predict(&x));
+            se += (q[0] - y[0]).powi(2);
+            var += (y[0] - y0_mean).powi(2);
+            pitch = pitch.max((p[1] - q[1]).abs()).max((p[2] - q[2]).abs());
+        }
+        assert!(pitch < 1e-9, "the pitch torques differ by {pitch} Nm");
+        assert!(
+            se < 0.05 * var,
+            "the yaw fit explains too little: {se} of {var}"
+        );
+        assert!(check_yaw_scale(Some(0.5)).is_ok_and(|y| y == Some(YawScale::with_power(0.5))));
+        assert!(check_yaw_scale(None).is_ok_and(|y| y.is_none()));
+        for bad in [0.0, -0.5, 2.5, f64::NAN] {
+            assert!(check_yaw_scale(Some(bad)).is_err(), "{bad}");
+        }
+    }
+
     #[test]
     fn an_arm_frame_fit_cannot_see_the_yaw() {
         let (d, _) = rows_and_end_rows(9);
