@@ -144,6 +144,8 @@ fn badinput_fuzz_model_loader_never_panics() {
         b"[18446744073709551615,10]",
         b"\"data_offsets\":[0,0]",
         b"\"format_version\":\"2\"",
+        b"\"format_version\":\"3\"",
+        b"\"yaw_scale\":\"0.5,0.02,0.5\"",
         b"null",
         b"{}",
         b"\"__metadata__\"",
