@@ -1678,20 +1678,24 @@ mod tests {
         assert!(check_input_weights(None).is_ok_and(|w| w.is_none()));
     }
 
-    /// `--input-frame arm`: the model says so, its centers have no q1 (the column is dropped),
-    /// it gives the same torque for a state turned about the yaw axis, and a fit on the same
-    /// rows turned is the same network (to the solver's rounding); the world fit is not blind
-    /// to the turn.
-    #[test]
-    fn a_yaw_scaled_fit_fits_the_yaw_torque_over_the_inertia_factor() {
-        let (d, _) = rows_and_end_rows(8);
-        let cfg = FitConfig {
-            train_size: d.len(),
+    /// A fit of all `n` rows of a small test set in the arm frame, wide tubes.
+    fn small_arm_fit(n: usize) -> FitConfig {
+        FitConfig {
+            train_size: n,
             gamma: 0.05,
             epsilon_nm: Some([0.3, 0.3, 0.05]),
             input_frame: InputFrame::Arm,
             ..FitConfig::default()
-        };
+        }
+    }
+
+    /// `--yaw-scale`: the model says so (format version 3), the yaw output is fitted on τ1 / s(q)
+    /// and multiplied back to fit the data, the pitch joints' fits do not change, and the CLI
+    /// value is checked.
+    #[test]
+    fn a_yaw_scaled_fit_fits_the_yaw_torque_over_the_inertia_factor() {
+        let (d, _) = rows_and_end_rows(8);
+        let cfg = small_arm_fit(d.len());
         let s = YawScale::with_power(1.0);
         let plain = fit::fit(&d, &cfg, HashMap::new()).model;
         let scaled = fit::fit(
@@ -1745,16 +1749,14 @@ mod tests {
         }
     }
 
+    /// `--input-frame arm`: the model says so, its centers have no q1 (the column is dropped),
+    /// it gives the same torque for a state turned about the yaw axis, and a fit on the same
+    /// rows turned is the same network (to the solver's rounding); the world fit is not blind
+    /// to the turn.
     #[test]
     fn an_arm_frame_fit_cannot_see_the_yaw() {
         let (d, _) = rows_and_end_rows(9);
-        let cfg = FitConfig {
-            train_size: d.len(),
-            gamma: 0.05,
-            epsilon_nm: Some([0.3, 0.3, 0.05]),
-            input_frame: InputFrame::Arm,
-            ..FitConfig::default()
-        };
+        let cfg = small_arm_fit(d.len());
         let turn = |x: &[f64; 10], phi: f64| {
             let (s, c) = phi.sin_cos();
             let mut t = *x;
