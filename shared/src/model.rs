@@ -36,12 +36,8 @@ pub fn yaw_scale_text(s: &YawScale) -> String {
 
 /// Parses `yaw_scale`'s metadata text, or says what is wrong with it.
 pub fn parse_yaw_scale(t: &str) -> Result<YawScale, String> {
-    let v: Vec<f64> = t
-        .split(',')
-        .map(|x| x.trim().parse::<f64>())
-        .collect::<Result<_, _>>()
-        .map_err(|_| format!("{t:?} is not three numbers \"power,floor,reference\""))?;
-    let [power, floor, reference] = v[..] else {
+    let v: Result<Vec<f64>, _> = t.split(',').map(|x| x.trim().parse::<f64>()).collect();
+    let Ok(Ok([power, floor, reference])) = v.map(<[f64; 3]>::try_from) else {
         return Err(format!(
             "{t:?} is not three numbers \"power,floor,reference\""
         ));
