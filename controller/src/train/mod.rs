@@ -127,9 +127,10 @@ pub struct TrainArgs {
     #[arg(long)]
     pub quiet: bool,
     /// Also write the model of every fit to DIR/round-K.safetensors (K = the DAgger rounds
-    /// behind it, 0 = the base fit): the bytes a run of `--dagger-rounds K` writes when it keeps
-    /// its last fit (always with `--keep-best 0 --keep-best-cross 0`), so one run gives a study
-    /// of the round count.
+    /// behind it, 0 = the base fit): the bytes a run with the same flags but `--dagger-rounds K`
+    /// writes when it keeps its last fit (as it always does with `--keep-best 0
+    /// --keep-best-cross 0`; the file records the `--keep-best` counts), so one run gives a
+    /// study of the round count.
     #[arg(long, value_name = "DIR")]
     pub save_rounds: Option<std::path::PathBuf>,
     /// Overrides of the recipe, for studies (see docs/learning.md).
